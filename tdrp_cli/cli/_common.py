@@ -1,0 +1,75 @@
+"""What every command shares: the stderr console, JSON output, the error edge, option types."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from typer.core import TyperGroup
+
+from tdrp_cli.errors import TdrpError
+
+try:  # typer >= 0.25 carries its own copy of click
+    from typer import _click as click
+except ImportError:  # pragma: no cover - older typer depends on click
+    import click
+
+DEBUG_ENV = "TDRP_DEBUG"
+INTERRUPTED = 130  # the shell's code for a run ended by SIGINT
+
+stderr = Console(stderr=True)
+
+DataArg = Annotated[list[Path], typer.Argument(help="Dataset: MCAP files, directories of shards, or globs.", show_default=False)]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")]
+
+
+def debugging() -> bool:
+    return os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+
+def fail(message: str, code: int = 2) -> None:
+    """One line on stderr, then exit."""
+    click.echo(f"tdrp: error: {message}", err=True)
+    sys.exit(code)
+
+
+class TdrpGroup(TyperGroup):
+    """Turns library errors and usage errors into one line on stderr and exit code 2.
+
+    The traceback is shown only with TDRP_DEBUG=1.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        try:
+            result = super().main(*args, standalone_mode=False, **kwargs)
+        except TdrpError as exc:
+            if debugging():
+                raise
+            fail(str(exc))
+        except click.UsageError as exc:
+            where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+            fail(f"{where}{exc.format_message()}", exc.exit_code)
+        except click.ClickException as exc:
+            fail(exc.format_message(), exc.exit_code)
+        except (click.Abort, typer.Abort):
+            fail("interrupted", INTERRUPTED)
+        sys.exit(result if isinstance(result, int) else 0)
+
+
+def print_json(data: dict[str, Any]) -> None:
+    typer.echo(json.dumps(data, sort_keys=False, default=str))
+
+
+def progress_bar(*fields: str) -> Progress:
+    """A rich progress bar on stderr, with extra text columns from task fields."""
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn()]
+    columns += [TextColumn(f"{{task.fields[{name}]}}") for name in fields]
+    columns.append(TimeElapsedColumn())
+    return Progress(*columns, console=stderr)

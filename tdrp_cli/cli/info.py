@@ -1,0 +1,32 @@
+"""`tdrp info DATA...`: what a dataset holds."""
+
+from __future__ import annotations
+
+import typer
+
+from tdrp_cli.cli._common import DataArg, JsonOpt, print_json
+from tdrp_cli.data.summary import summarize
+
+
+def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
+    """Shards, episodes, steps, success rate, lengths, returns, dims, env spec, policy."""
+    summary = summarize(data)
+    if json_out:
+        print_json(summary.to_dict())
+        return
+    rows = [
+        ("shards", summary.shards),
+        ("episodes", summary.episodes),
+        ("steps", summary.steps),
+        ("success rate", f"{summary.success_rate:.1%} ({summary.successes}/{summary.episodes})"),
+        ("mean length", f"{summary.mean_length:.1f}"),
+        ("mean return", f"{summary.mean_return:.3f}"),
+        ("obs dim", summary.obs_dim),
+        ("action dim", summary.action_dim),
+        ("env spec", ", ".join(summary.env_specs)),
+        ("policy", ", ".join(summary.policies)),
+        ("format version", summary.format_version),
+        ("size", f"{summary.bytes / 1e6:.2f} MB ({summary.bytes / max(summary.steps, 1):.1f} bytes/step)"),
+    ]
+    for key, value in rows:
+        typer.echo(f"{key:<15}{value}")

@@ -1,0 +1,284 @@
+"""Roll out a policy in an env and record every episode to MCAP shards (one per worker process).
+
+Episode i is reset with a seed derived from (seed, i) alone, so the same seed and policy give the
+same episodes whatever the number of workers. SIGINT stops at the next step: the open episode is
+dropped, every finished one is kept and the shard is closed cleanly.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from tdrp_cli import __version__
+from tdrp_cli.data.schema import DatasetMeta
+from tdrp_cli.data.writer import EpisodeRecord, TrajectoryWriter, active_path
+from tdrp_cli.envs import make_env, parse_env_spec
+from tdrp_cli.errors import OptionError
+from tdrp_cli.policies import make_policy
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    env: str
+    output: Path
+    policy: str = "random"
+    episodes: int = 10
+    seed: int = 0
+    max_steps: int | None = None
+    num_envs: int = 1
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise OptionError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.num_envs < 1:
+            raise OptionError(f"--num-envs must be >= 1, got {self.num_envs}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise OptionError(f"--max-steps must be >= 1, got {self.max_steps}")
+        if self.seed < 0:
+            raise OptionError(f"--seed must be >= 0, got {self.seed}")
+
+    @property
+    def env_spec(self) -> str:
+        spec = parse_env_spec(self.env)
+        if self.max_steps is not None:
+            spec = spec.with_options(max_steps=str(self.max_steps))
+        return str(spec)
+
+    def shard_paths(self) -> list[Path]:
+        """OUT itself for one worker; OUT/shard-KKK.mcap for K workers."""
+        if self.num_envs == 1:
+            return [self.output]
+        return [self.output / f"shard-{k:03d}.mcap" for k in range(self.num_envs)]
+
+    def episode_ids(self, shard: int) -> range:
+        """A contiguous block of episode ids per shard, so shards in name order are id order."""
+        bounds = np.linspace(0, self.episodes, self.num_envs + 1).round().astype(int)
+        return range(int(bounds[shard]), int(bounds[shard + 1]))
+
+
+@dataclass(frozen=True)
+class EpisodeDone:
+    """Sent to the progress callback after each recorded episode."""
+
+    shard: int
+    episode: int
+    length: int
+    success: bool
+    episode_return: float
+
+
+@dataclass(frozen=True)
+class CollectSummary:
+    episodes: int
+    steps: int
+    successes: int
+    mean_return: float
+    mean_length: float
+    seconds: float
+    shards: tuple[Path, ...]
+    interrupted: bool
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of episode `episode`: independent streams per (seed, episode)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
+
+
+class StopFlag:
+    """Set by SIGINT; checked between steps so no write is ever cut in half."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+
+    def __call__(self, signum, frame) -> None:
+        self.stopped = True
+
+
+def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) -> EpisodeRecord | None:
+    """Run one episode to its end; None if stopped midway."""
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    rows: list[tuple] = []
+    while True:
+        if stop is not None and stop.stopped:
+            return None
+        action = np.asarray(policy.act(obs), dtype=np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rows.append((obs, action, reward, terminated, truncated, info["success"]))
+        obs = next_obs
+        if terminated or truncated:
+            break
+    observations, actions, rewards, terms, truncs, succ = zip(*rows)
+    return EpisodeRecord(
+        episode=episode,
+        seed=seed,
+        obs=np.stack(observations),
+        actions=np.stack(actions).reshape(len(rows), -1),
+        rewards=np.asarray(rewards, dtype=np.float32),
+        terminated=np.asarray(terms, dtype=bool),
+        truncated=np.asarray(truncs, dtype=bool),
+        success=np.asarray(succ, dtype=bool),
+        final_obs=np.asarray(obs, dtype=np.float32),
+    )
+
+
+def dataset_meta(config: CollectConfig, env, policy_name: str, dataset_id: str, shard: int) -> DatasetMeta:
+    return DatasetMeta(
+        env_spec=config.env_spec,
+        obs_dim=int(env.observation_space.shape[0]),
+        action_dim=int(np.prod(env.action_space.shape)),
+        obs_names=env.obs_names,
+        action_names=env.action_names,
+        control_dt=float(env.control_dt),
+        policy=policy_name,
+        seed=config.seed,
+        dataset_id=dataset_id,
+        shard=shard,
+        shards=config.num_envs,
+        tool_version=__version__,
+        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
+
+
+def _record_shard(config: CollectConfig, shard: int, dataset_id: str, stop: StopFlag) -> Iterator[EpisodeDone]:
+    env = make_env(config.env_spec)
+    policy = make_policy(config.policy, env)
+    path = config.shard_paths()[shard]
+    with TrajectoryWriter(path, dataset_meta(config, env, policy.name, dataset_id, shard)) as writer:
+        for episode in config.episode_ids(shard):
+            record = rollout(env, policy, episode, episode_seed(config.seed, episode), stop)
+            if record is None:
+                break
+            writer.write_episode(record)
+            yield EpisodeDone(shard, episode, record.length, bool(record.success.any()), record.episode_return)
+    env.close()
+
+
+def _worker(config: CollectConfig, shard: int, dataset_id: str, events: mp.Queue) -> None:
+    """One worker process: records its shard, reports each episode, and ("done", shard) last."""
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop)
+    try:
+        for done in _record_shard(config, shard, dataset_id, stop):
+            events.put(done)
+        events.put(("done", shard, None))
+    except Exception as exc:  # shipped to the parent, which raises it
+        events.put(("error", shard, exc))
+
+
+def _check_output(config: CollectConfig) -> None:
+    for path in config.shard_paths():
+        for candidate in (path, active_path(path)):
+            if candidate.exists() and not config.force:
+                raise OptionError(f"{candidate}: already exists; pass --force to overwrite it")
+    if config.num_envs > 1:
+        if config.output.exists() and not config.output.is_dir():
+            raise OptionError(f"{config.output}: exists and is not a directory (--num-envs > 1 writes one)")
+        config.output.mkdir(parents=True, exist_ok=True)
+    elif config.output.is_dir():
+        raise OptionError(f"{config.output}: is a directory; give a file name, or --num-envs > 1")
+    elif not config.output.parent.exists():
+        raise OptionError(f"{config.output.parent}: no such directory")
+
+
+def collect(config: CollectConfig, on_episode: Callable[[EpisodeDone], None] | None = None) -> CollectSummary:
+    """Record `config.episodes` episodes; returns what was written (even after SIGINT)."""
+    make_env(config.env_spec).close()  # a bad spec fails here, before anything is written
+    _check_output(config)
+    dataset_id = uuid.uuid4().hex
+    started = time.perf_counter()
+    done: list[EpisodeDone] = []
+
+    def record(event: EpisodeDone) -> None:
+        done.append(event)
+        if on_episode is not None:
+            on_episode(event)
+
+    stop = StopFlag()
+    if config.num_envs == 1:
+        previous = signal.signal(signal.SIGINT, stop)
+        try:
+            for event in _record_shard(config, 0, dataset_id, stop):
+                record(event)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    else:
+        _collect_parallel(config, dataset_id, stop, record)
+    lengths = [d.length for d in done]
+    return CollectSummary(
+        episodes=len(done),
+        steps=sum(lengths),
+        successes=sum(d.success for d in done),
+        mean_return=float(np.mean([d.episode_return for d in done])) if done else 0.0,
+        mean_length=float(np.mean(lengths)) if done else 0.0,
+        seconds=time.perf_counter() - started,
+        shards=tuple(config.shard_paths()),
+        interrupted=stop.stopped,
+    )
+
+
+def _collect_parallel(config: CollectConfig, dataset_id: str, stop: StopFlag, record) -> None:
+    context = mp.get_context("spawn")
+    events = context.Queue()
+    workers = [context.Process(target=_worker, args=(config, k, dataset_id, events), daemon=True)
+               for k in range(config.num_envs)]
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # workers must not inherit a handler race
+    for worker in workers:
+        worker.start()
+    signal.signal(signal.SIGINT, stop)
+    failure: Exception | None = None
+    running = set(range(config.num_envs))
+    forwarded = False
+    try:
+        while running:
+            if stop.stopped and not forwarded:
+                for worker in workers:
+                    if worker.is_alive():
+                        _interrupt(worker)
+                forwarded = True
+            try:
+                event = events.get(timeout=0.1)
+            except queue.Empty:
+                dead = [k for k in running if not workers[k].is_alive() and workers[k].exitcode not in (None, 0)]
+                if dead:
+                    failure = failure or RuntimeError(f"collect worker {dead[0]} died (exit code {workers[dead[0]].exitcode})")
+                    running -= set(dead)
+                continue
+            if isinstance(event, EpisodeDone):
+                record(event)
+            else:
+                kind, shard, exc = event
+                running.discard(shard)
+                if kind == "error":
+                    failure = failure or exc
+                    stop.stopped = True
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        for worker in workers:
+            worker.join()
+    if failure is not None:
+        raise failure
+
+
+def _interrupt(worker) -> None:
+    """Forward SIGINT to a worker (a `kill -INT` reaches only the parent)."""
+    try:
+        os.kill(worker.pid, signal.SIGINT)
+    except ProcessLookupError:
+        pass

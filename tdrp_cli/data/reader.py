@@ -1,0 +1,406 @@
+"""Reads tdrp shards into contiguous numpy arrays, a whole chunk at a time.
+
+A chunk is decompressed once and its Step records are taken with one `np.frombuffer` (they share a
+byte layout, see `schema.py`); anything that does not match the layout (a foreign writer, a
+future field) falls back to a plain protobuf decode of that one message.
+"""
+
+from __future__ import annotations
+
+import glob
+import io
+import struct
+import zlib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from tdrp_cli.data.schema import (
+    EPISODE_TOPIC,
+    EPISODE_TYPE,
+    FORMAT_VERSION,
+    METADATA_NAME,
+    RECORD_PREFIX,
+    STEP_TOPIC,
+    STEP_TYPE,
+    DatasetMeta,
+    StepLayout,
+    message_classes,
+)
+from tdrp_cli.data.writer import ACTIVE_SUFFIX
+from tdrp_cli.errors import DatasetError, TruncatedDatasetError
+
+_MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """The `/tdrp/episode` message: written once an episode has ended."""
+
+    episode: int
+    length: int
+    episode_return: float
+    success: bool
+    terminated: bool
+    truncated: bool
+    seed: int
+    final_obs: np.ndarray
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode's steps, for streaming over data larger than memory."""
+
+    summary: EpisodeSummary
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    success: np.ndarray
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Every step of every episode, concatenated; episode e is rows starts[e]:starts[e]+lengths[e]."""
+
+    obs: np.ndarray  # (N, obs_dim) float32
+    actions: np.ndarray  # (N, action_dim) float32
+    rewards: np.ndarray  # (N,) float32
+    terminated: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool
+    success: np.ndarray  # (N,) bool
+    episode_starts: np.ndarray  # (E,) int64
+    episode_lengths: np.ndarray  # (E,) int64
+    episode_ids: np.ndarray  # (E,) uint64
+    episode_seeds: np.ndarray  # (E,) uint64
+    episode_success: np.ndarray  # (E,) bool
+    episode_returns: np.ndarray  # (E,) float64
+    final_obs: np.ndarray  # (E, obs_dim) float32, s_T of each episode (no Step holds it)
+    shards: tuple[Path, ...]
+    metas: tuple[DatasetMeta, ...]
+
+    @property
+    def meta(self) -> DatasetMeta:
+        return self.metas[0]
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.rewards)
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_lengths)
+
+    def episode_slice(self, e: int) -> slice:
+        start = int(self.episode_starts[e])
+        return slice(start, start + int(self.episode_lengths[e]))
+
+    def episode_states(self, e: int) -> np.ndarray:
+        """s_0..s_T of episode e: its T step observations followed by the final one."""
+        return np.concatenate([self.obs[self.episode_slice(e)], self.final_obs[e : e + 1]])
+
+
+def resolve_paths(paths: Sequence[str | Path]) -> list[Path]:
+    """Files, directories (their `*.mcap`) and globs -> the shard files, in sorted order."""
+    found: list[Path] = []
+    for item in paths:
+        path = Path(item)
+        if path.is_dir():
+            unfinished = sorted(path.glob(f"*.mcap{ACTIVE_SUFFIX}"))
+            if unfinished:
+                raise TruncatedDatasetError(f"{unfinished[0]}: unfinished shard (truncated); run tdrp recover")
+            shards = sorted(path.glob("*.mcap"))
+            if not shards:
+                raise DatasetError(f"{path}: directory holds no .mcap shards")
+            found.extend(shards)
+        elif path.exists():
+            found.append(path)
+        elif glob.has_magic(str(item)):
+            matches = sorted(Path(p) for p in glob.glob(str(item)))
+            if not matches:
+                raise DatasetError(f"{item}: pattern matches no file")
+            found.extend(matches)
+        else:
+            raise DatasetError(f"{path}: no such file or directory")
+    if not found:
+        raise DatasetError("no dataset given")
+    return found
+
+
+def _decompress(chunk: Chunk, path: Path) -> bytes:
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise DatasetError(f"{path}: unsupported chunk compression {chunk.compression!r}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise DatasetError(f"{path}: corrupt chunk (CRC mismatch); run tdrp recover")
+    return data
+
+
+class ShardDecoder:
+    """Decodes the records of one shard; call `items()` to get its steps and episode summaries."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.meta: DatasetMeta | None = None
+        self.layout: StepLayout | None = None
+        self._record_dtype: np.dtype | None = None
+        self._schemas: dict[int, Schema] = {}
+        self._topics: dict[int, str] = {}
+        self._step_cls, self._episode_cls = message_classes()
+
+    def _fail(self, problem: str) -> DatasetError:
+        return DatasetError(f"{self.path}: {problem}")
+
+    def items(self) -> Iterator[np.ndarray | EpisodeSummary]:
+        """Yields step record arrays (the layout's dtype) and `EpisodeSummary`s, in file order."""
+        try:
+            size = self.path.stat().st_size
+        except OSError as exc:
+            raise self._fail(f"cannot read ({exc.strerror})") from None
+        if size == 0:
+            raise self._fail("empty file, not a tdrp dataset")
+        try:
+            with open(self.path, "rb") as stream:
+                finished = False
+                for record in StreamReader(stream, emit_chunks=True, validate_crcs=False).records:
+                    if isinstance(record, Footer):
+                        finished = True
+                    elif isinstance(record, DataEnd):
+                        continue
+                    else:
+                        yield from self._record(record)
+                if not finished:
+                    raise EndOfFile()
+        except InvalidMagic:
+            raise self._fail("not an MCAP file") from None
+        except (EndOfFile, struct.error):
+            raise TruncatedDatasetError(f"{self.path}: truncated; run tdrp recover") from None
+        except McapError as exc:
+            raise self._fail(f"malformed MCAP ({exc})") from None
+        except (ValueError, IndexError, UnicodeDecodeError) as exc:
+            raise self._fail(f"malformed MCAP ({exc})") from None
+        if self.meta is None:
+            raise self._fail(f"not a tdrp dataset (no {METADATA_NAME} metadata)")
+
+    def _record(self, record) -> Iterator[np.ndarray | EpisodeSummary]:
+        if isinstance(record, Metadata) and record.name == METADATA_NAME:
+            self._set_meta(record.metadata)
+        elif isinstance(record, Schema):
+            self._add_schema(record)
+        elif isinstance(record, Channel):
+            self._add_channel(record)
+        elif isinstance(record, Chunk):
+            yield from self._chunk(_decompress(record, self.path))
+        elif isinstance(record, Message):
+            yield from self._message(record.channel_id, record.data)
+
+    def _add_schema(self, schema: Schema) -> None:
+        self._schemas[schema.id] = schema
+
+    def _set_meta(self, data: dict[str, str]) -> None:
+        version = data.get("format_version")
+        if version != str(FORMAT_VERSION):
+            raise self._fail(f"tdrp format version {version}, this tdrp reads version {FORMAT_VERSION}")
+        try:
+            self.meta = DatasetMeta.from_record(data)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise self._fail(f"malformed {METADATA_NAME} metadata ({exc})") from None
+        self.layout = StepLayout(self.meta.obs_dim, self.meta.action_dim)
+        self._record_dtype = self.layout.record_dtype()
+
+    def _add_channel(self, channel: Channel) -> None:
+        expected = {STEP_TOPIC: STEP_TYPE, EPISODE_TOPIC: EPISODE_TYPE}.get(channel.topic)
+        if expected is None:
+            return  # other channels are allowed and ignored
+        schema = self._schemas.get(channel.schema_id)
+        if schema is None or schema.name != expected or schema.encoding != "protobuf":
+            found = schema.name if schema else "none"
+            raise self._fail(f"channel {channel.topic} has schema {found!r}, expected {expected!r}: not a tdrp dataset")
+        self._topics[channel.id] = channel.topic
+
+    def _step_channel(self) -> int | None:
+        return next((cid for cid, topic in self._topics.items() if topic == STEP_TOPIC), None)
+
+    def _chunk(self, buf: bytes) -> Iterator[np.ndarray | EpisodeSummary]:
+        """Fast path: runs of fixed-layout Step records viewed in place; the rest one by one."""
+        if self.layout is None:
+            raise self._fail(f"not a tdrp dataset (no {METADATA_NAME} metadata before the data)")
+        rdt, layout = self._record_dtype, self.layout
+        size, channel = rdt.itemsize, self._step_channel()
+        step_offset = rdt.fields["step"][1]
+        constant = layout.constant + step_offset
+        template = layout.template[layout.constant]
+        pos, end = 0, len(buf)
+        while pos < end:
+            count = (end - pos) // size
+            if count and channel is not None:
+                recs = np.frombuffer(buf, dtype=rdt, count=count, offset=pos)
+                ok = (recs["opcode"] == Opcode.MESSAGE) & (recs["length"] == size - RECORD_PREFIX)
+                ok &= recs["channel"] == channel
+                raw = np.frombuffer(buf, np.uint8, count=count * size, offset=pos).reshape(count, size)
+                ok &= (raw[:, constant] == template).all(axis=1)
+                run = count if ok.all() else int(np.argmin(ok))
+                if run:
+                    yield recs["step"][:run]
+                    pos += run * size
+                    continue
+            opcode = buf[pos]
+            length = int.from_bytes(buf[pos + 1 : pos + RECORD_PREFIX], "little")
+            body = buf[pos + RECORD_PREFIX : pos + RECORD_PREFIX + length]
+            if len(body) != length:
+                raise self._fail("malformed chunk (record runs past its end)")
+            if opcode == Opcode.MESSAGE:
+                cid = _MESSAGE_HEADER.unpack_from(body)[0]
+                yield from self._message(cid, body[_MESSAGE_HEADER.size :])
+            elif opcode == Opcode.SCHEMA:
+                self._add_schema(Schema.read(ReadDataStream(io.BytesIO(body))))
+            elif opcode == Opcode.CHANNEL:
+                self._add_channel(Channel.read(ReadDataStream(io.BytesIO(body))))
+                channel = self._step_channel()
+            pos += RECORD_PREFIX + length
+
+    def _message(self, channel_id: int, data: bytes) -> Iterator[np.ndarray | EpisodeSummary]:
+        """The slow path: one message decoded with protobuf."""
+        topic = self._topics.get(channel_id)
+        if topic == STEP_TOPIC:
+            yield self._decode_step(data)
+        elif topic == EPISODE_TOPIC:
+            yield self._decode_episode(data)
+
+    def _decode_step(self, data: bytes) -> np.ndarray:
+        msg = self._step_cls()
+        try:
+            msg.ParseFromString(data)
+        except Exception as exc:  # protobuf's DecodeError and friends
+            raise self._fail(f"undecodable step message ({exc})") from None
+        layout = self.layout
+        if len(msg.obs) != layout.obs_dim or len(msg.action) != layout.action_dim:
+            raise self._fail(f"step with {len(msg.obs)} obs / {len(msg.action)} action values, "
+                             f"metadata says {layout.obs_dim} / {layout.action_dim}")
+        rec = layout.empty(1)
+        rec["episode"], rec["t"], rec["reward"] = msg.episode, msg.t, msg.reward
+        rec["obs"], rec["action"] = np.asarray(msg.obs), np.asarray(msg.action)
+        rec["terminated"], rec["truncated"], rec["success"] = msg.terminated, msg.truncated, msg.success
+        return rec
+
+    def _decode_episode(self, data: bytes) -> EpisodeSummary:
+        msg = self._episode_cls()
+        try:
+            msg.ParseFromString(data)
+        except Exception as exc:
+            raise self._fail(f"undecodable episode message ({exc})") from None
+        final = np.asarray(msg.final_obs, dtype=np.float32)
+        if final.shape != (self.layout.obs_dim,):
+            raise self._fail(f"episode {msg.episode}: final_obs has {final.size} values, expected {self.layout.obs_dim}")
+        return EpisodeSummary(msg.episode, msg.length, msg.episode_return, msg.success,
+                              msg.terminated, msg.truncated, msg.seed, final)
+
+
+def iter_shard_episodes(path: Path) -> Iterator[tuple[DatasetMeta, Episode]]:
+    """Episodes of one shard, one at a time (memory: one episode)."""
+    decoder = ShardDecoder(path)
+    pending: list[np.ndarray] = []
+    for item in decoder.items():
+        if isinstance(item, EpisodeSummary):
+            steps = np.concatenate(pending) if pending else decoder.layout.empty(0)
+            pending = []
+            yield decoder.meta, _episode(path, item, steps)
+        else:
+            pending.append(item)
+
+
+def _ordered_steps(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> np.ndarray:
+    """The steps that precede an episode summary, checked to be exactly that episode, by t."""
+    if (len(steps) == summary.length and (steps["episode"] == summary.episode).all()
+            and (steps["t"] == np.arange(len(steps))).all()):
+        return steps
+    mine = steps[steps["episode"] == summary.episode]
+    if len(mine) != summary.length or len(mine) != len(steps):
+        raise DatasetError(f"{path}: episode {summary.episode} says {summary.length} steps, "
+                           f"{len(mine)} of its steps precede it among {len(steps)}")
+    return mine[np.argsort(mine["t"], kind="stable")]
+
+
+def _episode(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> Episode:
+    steps = _ordered_steps(path, summary, steps)
+    return Episode(summary, np.ascontiguousarray(steps["obs"]), np.ascontiguousarray(steps["action"]),
+                   steps["reward"].copy(), steps["terminated"].astype(bool), steps["truncated"].astype(bool),
+                   steps["success"].astype(bool))
+
+
+def iter_episodes(paths: Sequence[str | Path]) -> Iterator[Episode]:
+    """Stream episodes of a dataset (file, directory or glob) without loading it whole."""
+    for path in resolve_paths(paths):
+        for _, episode in iter_shard_episodes(path):
+            yield episode
+
+
+def _check_compatible(metas: list[DatasetMeta], shards: list[Path]) -> None:
+    first = metas[0]
+    for meta, path in zip(metas[1:], shards[1:]):
+        if (meta.obs_dim, meta.action_dim) != (first.obs_dim, first.action_dim):
+            raise DatasetError(f"{path}: obs/action dims {meta.obs_dim}/{meta.action_dim} differ from "
+                               f"{shards[0]} ({first.obs_dim}/{first.action_dim})")
+
+
+def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
+    """Load a dataset (file, directory or glob of shards) into contiguous arrays."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    shards = resolve_paths(paths)
+    step_parts: list[np.ndarray] = []
+    summaries: list[EpisodeSummary] = []
+    metas: list[DatasetMeta] = []
+    for path in shards:
+        decoder = ShardDecoder(path)
+        pending: list[np.ndarray] = []
+        for item in decoder.items():
+            if isinstance(item, EpisodeSummary):
+                steps = np.concatenate(pending) if len(pending) != 1 else pending[0]
+                pending = []
+                step_parts.append(_ordered_steps(path, item, steps))
+                summaries.append(item)
+            else:
+                pending.append(item)
+        metas.append(decoder.meta)
+    _check_compatible(metas, shards)
+    meta = metas[0]
+    layout = StepLayout(meta.obs_dim, meta.action_dim)
+    steps = np.concatenate(step_parts) if step_parts else layout.empty(0)
+    lengths = np.array([s.length for s in summaries], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths
+    return Dataset(
+        obs=np.ascontiguousarray(steps["obs"]),
+        actions=np.ascontiguousarray(steps["action"]),
+        rewards=np.ascontiguousarray(steps["reward"]),
+        terminated=steps["terminated"].astype(bool),
+        truncated=steps["truncated"].astype(bool),
+        success=steps["success"].astype(bool),
+        episode_starts=starts,
+        episode_lengths=lengths,
+        episode_ids=np.array([s.episode for s in summaries], dtype=np.uint64),
+        episode_seeds=np.array([s.seed for s in summaries], dtype=np.uint64),
+        episode_success=np.array([s.success for s in summaries], dtype=bool),
+        episode_returns=np.array([s.episode_return for s in summaries], dtype=np.float64),
+        final_obs=(np.stack([s.final_obs for s in summaries]) if summaries
+                   else np.zeros((0, meta.obs_dim), np.float32)),
+        shards=tuple(shards),
+        metas=tuple(metas),
+    )

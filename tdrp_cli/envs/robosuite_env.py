@@ -1,0 +1,167 @@
+"""`robosuite:<Task>[?k=v...]`: a robosuite task behind robosuite's own `GymWrapper`.
+
+On top of the wrapper: float32 observations, `info["success"]`, success as a terminal state,
+the horizon as a truncation, and per-episode reseeding that actually reaches robosuite's samplers.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tdrp_cli.envs.spec import EnvSpec, parse_literal
+from tdrp_cli.errors import EnvSpecError
+
+ROBOSUITE_LOGGER = "robosuite_logs"  # the name robosuite.utils.log_utils.DefaultLogger uses
+OWN_OPTIONS = ("terminate_on_success",)
+RESERVED_OPTIONS = {"horizon": "set max_steps instead", "ignore_done": "episodes must end at max_steps"}
+DEFAULTS: dict[str, Any] = {
+    "robots": "Panda",
+    "has_renderer": False,
+    "has_offscreen_renderer": False,
+    "use_camera_obs": False,
+    "reward_shaping": False,
+    "control_freq": 20,
+    "hard_reset": False,
+    # Fixes what robosuite draws while building the model (e.g. Wipe's table height), so two
+    # `make_env` calls build the same scene; episodes are reseeded in `reset(seed=...)`.
+    "seed": 0,
+}
+
+
+def _only_errors(record: logging.LogRecord) -> bool:
+    return record.levelno >= logging.ERROR
+
+
+@contextmanager
+def _quiet_robosuite_import() -> Iterator[None]:
+    """robosuite warns about a missing private macro file and optional extras at import time;
+    its logger resets its own level on creation, so a logger filter is what survives the import."""
+    logger = logging.getLogger(ROBOSUITE_LOGGER)
+    logger.addFilter(_only_errors)
+    try:
+        yield
+    finally:
+        logger.removeFilter(_only_errors)
+        logger.setLevel(logging.ERROR)
+
+
+def _robosuite():
+    with _quiet_robosuite_import():
+        import robosuite
+        import robosuite.wrappers  # noqa: F401  (GymWrapper)
+    return robosuite
+
+
+def robosuite_tasks() -> list[str]:
+    """The task names robosuite registers (Door, Lift, Wipe, ...)."""
+    return sorted(_robosuite().ALL_ENVIRONMENTS)
+
+
+class RobosuiteAdapter(gym.Wrapper):
+    """Gives a `GymWrapper`-ed robosuite env the tdrp face.
+
+    Success ends the episode (by default) because a sparse goal task's success state is terminal
+    and later tools take successful episodes' last states as goal states; reaching the horizon is
+    a time-out, not a terminal state, so it becomes `truncated`.
+    """
+
+    def __init__(self, env: gym.Env, terminate_on_success: bool = True):
+        super().__init__(env)
+        self.robosuite_env = env.env
+        self.terminate_on_success = terminate_on_success
+        self.control_dt = 1.0 / float(self.robosuite_env.control_freq)
+        self.obs_names = _flat_obs_names(self.robosuite_env, env.keys)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (len(self.obs_names),), np.float32)
+        self.metadata = {"render_modes": []}
+
+    @property
+    def unwrapped(self) -> gym.Env:
+        """The `GymWrapper`: robosuite's `Wrapper.unwrapped` would hand gymnasium a non-gym env."""
+        return self.env
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            seed = int(seed)
+            _reseed_in_place(self.robosuite_env.rng, seed)
+        obs, info = self.env.reset(seed=seed, options=options)
+        return np.asarray(obs, dtype=np.float32), info
+
+    def step(self, action):
+        obs, reward, done, _, info = self.env.step(action)
+        success = bool(self.robosuite_env._check_success())
+        info["success"] = success
+        timed_out = bool(done) and self.robosuite_env.timestep >= self.robosuite_env.horizon
+        terminated = (success and self.terminate_on_success) or (bool(done) and not timed_out)
+        truncated = timed_out and not terminated
+        return np.asarray(obs, dtype=np.float32), float(reward), terminated, truncated, info
+
+
+def _reseed_in_place(rng: np.random.Generator, seed: int) -> None:
+    """robosuite's placement samplers and robot init noise hold references to the env's one
+    `rng` (seeded only at construction); resetting its state reaches all of them, where
+    `GymWrapper.reset` only seeds the global `np.random`."""
+    rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+
+
+def _flat_obs_names(robosuite_env, keys: list[str]) -> list[str]:
+    """`key[i]` per flat dim, in the order `GymWrapper._flatten_obs` concatenates."""
+    observations = robosuite_env.observation_spec()
+    return [
+        f"{key}[{i}]" for key in keys if key in observations for i in range(np.asarray(observations[key]).size)
+    ]
+
+
+def _make_kwargs(spec: EnvSpec, horizon: int) -> tuple[dict[str, Any], bool]:
+    """robosuite.make kwargs (defaults, then the spec's typed options) and terminate_on_success."""
+    kwargs: dict[str, Any] = dict(DEFAULTS)
+    if spec.name.startswith("TwoArm"):
+        kwargs["robots"] = ["Panda", "Panda"]
+    terminate_on_success = True
+    for key, raw in spec.options.items():
+        if key in RESERVED_OPTIONS:
+            raise EnvSpecError(f"option {key} in {spec} is not allowed: {RESERVED_OPTIONS[key]}")
+        value = parse_literal(raw)
+        if key == "terminate_on_success":
+            if not isinstance(value, bool):
+                raise EnvSpecError(f"option terminate_on_success={raw!r} in {spec}: expected true or false")
+            terminate_on_success = value
+        elif key == "robots" and isinstance(value, str) and "," in value:
+            kwargs[key] = value.split(",")
+        else:
+            kwargs[key] = value
+    kwargs["horizon"] = horizon
+    return kwargs, terminate_on_success
+
+
+def _first_line(exc: BaseException) -> str:
+    if isinstance(exc, KeyError):  # robosuite's registries answer an unknown name with KeyError
+        return f"unknown name {exc}"
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def make_robosuite_env(spec: EnvSpec, horizon: int) -> gym.Env:
+    """Build `robosuite:<Task>` with sparse reward and no rendering. Raises `EnvSpecError`."""
+    robosuite = _robosuite()
+    tasks = robosuite_tasks()
+    if spec.name not in tasks:
+        raise EnvSpecError(f"unknown robosuite task {spec.name!r}; valid tasks: {', '.join(tasks)}")
+    kwargs, terminate_on_success = _make_kwargs(spec, horizon)
+    try:
+        raw = robosuite.make(spec.name, **kwargs)
+    except Exception as exc:  # robosuite raises bare Exception, KeyError, SimulationError, ...
+        if not spec.options:  # then our defaults failed: a bug, not a user error
+            raise
+        raise EnvSpecError(f"{spec}: bad option ({_first_line(exc)})") from None
+    with warnings.catch_warnings():  # GymWrapper builds float32 Boxes from float64 bounds
+        warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
+        wrapped = robosuite.wrappers.GymWrapper(raw)
+    return RobosuiteAdapter(wrapped, terminate_on_success)

@@ -1,0 +1,27 @@
+"""Typed errors of the library. The CLI turns every `TdrpError` into one line and exit code 2."""
+
+from __future__ import annotations
+
+
+class TdrpError(Exception):
+    """Base of every error a user can cause with bad input; never a bug in tdrp itself."""
+
+
+class EnvSpecError(TdrpError):
+    """An env spec string that names no known environment or carries a bad option."""
+
+
+class OptionError(TdrpError):
+    """A command-line option whose value cannot work (e.g. `--episodes 0`)."""
+
+
+class DatasetError(TdrpError):
+    """A file that is not a readable tdrp dataset."""
+
+
+class TruncatedDatasetError(DatasetError):
+    """A dataset file that ends before its footer: a recorder died or is still writing."""
+
+
+class PolicyError(TdrpError):
+    """A policy that cannot be loaded or does not fit the environment."""
