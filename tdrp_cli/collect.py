@@ -118,9 +118,9 @@ def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) 
     while True:
         if stop is not None and stop.stopped:
             return None
-        action = np.asarray(policy.act(obs), dtype=np.float32)
+        action = policy.act(obs)
         next_obs, reward, terminated, truncated, info = env.step(action)
-        rows.append((obs, action, reward, terminated, truncated, info["success"]))
+        rows.append((obs, np.asarray(action, np.float32).reshape(-1), reward, terminated, truncated, info["success"]))
         obs = next_obs
         if terminated or truncated:
             break
@@ -129,7 +129,7 @@ def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) 
         episode=episode,
         seed=seed,
         obs=np.stack(observations),
-        actions=np.stack(actions).reshape(len(rows), -1),
+        actions=np.stack(actions),
         rewards=np.asarray(rewards, dtype=np.float32),
         terminated=np.asarray(terms, dtype=bool),
         truncated=np.asarray(truncs, dtype=bool),
@@ -197,10 +197,26 @@ def _check_output(config: CollectConfig) -> None:
         raise OptionError(f"{config.output.parent}: no such directory")
 
 
-def collect(config: CollectConfig, on_episode: Callable[[EpisodeDone], None] | None = None) -> CollectSummary:
-    """Record `config.episodes` episodes; returns what was written (even after SIGINT)."""
-    make_env(config.env_spec).close()  # a bad spec fails here, before anything is written
+def validate(config: CollectConfig) -> None:
+    """Fail on a bad env spec, policy or output path before anything is written."""
+    env = make_env(config.env_spec)
+    make_policy(config.policy, env)
+    env.close()
     _check_output(config)
+
+
+def collect(
+    config: CollectConfig,
+    on_episode: Callable[[EpisodeDone], None] | None = None,
+    on_start: Callable[[], None] | None = None,
+) -> CollectSummary:
+    """Record `config.episodes` episodes; returns what was written (even after SIGINT).
+
+    `on_start` runs once the config is known to be good, before the first episode.
+    """
+    validate(config)
+    if on_start is not None:
+        on_start()
     dataset_id = uuid.uuid4().hex
     started = time.perf_counter()
     done: list[EpisodeDone] = []

@@ -39,20 +39,9 @@ class PPOPolicy:
     """A stable-baselines3 PPO zip, acting deterministically (its mean action)."""
 
     def __init__(self, path: Path, env):
-        from stable_baselines3 import PPO
+        from tdrp_cli.rl.policy_io import load_ppo
 
-        if not path.is_file():
-            raise PolicyError(f"{path}: no such policy file")
-        try:
-            self.model = PPO.load(path, device="cpu")
-        except Exception as exc:  # SB3 raises many kinds on a bad zip
-            raise PolicyError(f"{path}: not a stable-baselines3 PPO zip ({exc})") from None
-        expected = env.observation_space.shape
-        if self.model.observation_space.shape != expected:
-            raise PolicyError(
-                f"{path}: policy takes obs of shape {self.model.observation_space.shape}, "
-                f"the env gives {expected}"
-            )
+        self.model = load_ppo(path, env)
         self.name = str(path)
 
     def reset(self, seed: int) -> None:

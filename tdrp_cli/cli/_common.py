@@ -16,9 +16,11 @@ from typer.core import TyperGroup
 from tdrp_cli.errors import TdrpError
 
 try:  # typer >= 0.25 carries its own copy of click
-    from typer import _click as click
+    from typer._click import exceptions as click_errors
+    from typer._click import utils as click_utils
 except ImportError:  # pragma: no cover - older typer depends on click
-    import click
+    from click import exceptions as click_errors
+    from click import utils as click_utils
 
 DEBUG_ENV = "TDRP_DEBUG"
 INTERRUPTED = 130  # the shell's code for a run ended by SIGINT
@@ -36,7 +38,7 @@ def debugging() -> bool:
 
 def fail(message: str, code: int = 2) -> None:
     """One line on stderr, then exit."""
-    click.echo(f"tdrp: error: {message}", err=True)
+    click_utils.echo(f"tdrp: error: {message}", err=True)
     sys.exit(code)
 
 
@@ -53,12 +55,12 @@ class TdrpGroup(TyperGroup):
             if debugging():
                 raise
             fail(str(exc))
-        except click.UsageError as exc:
+        except click_errors.UsageError as exc:
             where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
             fail(f"{where}{exc.format_message()}", exc.exit_code)
-        except click.ClickException as exc:
+        except click_errors.ClickException as exc:
             fail(exc.format_message(), exc.exit_code)
-        except (click.Abort, typer.Abort):
+        except typer.Abort:
             fail("interrupted", INTERRUPTED)
         sys.exit(result if isinstance(result, int) else 0)
 

@@ -28,16 +28,23 @@ def collect_command(
     config = CollectConfig(env=env, output=output, policy=policy, episodes=episodes, seed=seed,
                            max_steps=max_steps, num_envs=num_envs, force=force)
     steps = successes = done = 0
-    with progress_bar("rate", "success") as bar:
-        task = bar.add_task("collect", total=episodes, rate="", success="")
+    bar = progress_bar("rate", "success")
+    task = bar.add_task("collect", total=episodes, rate="", success="", start=False)
 
-        def on_episode(event: EpisodeDone) -> None:
-            nonlocal steps, successes, done
-            steps, successes, done = steps + event.length, successes + event.success, done + 1
-            elapsed = bar.tasks[0].elapsed or 1e-9
-            bar.update(task, advance=1, rate=f"{steps / elapsed:,.0f} steps/s", success=f"success {successes / done:.0%}")
+    def on_start() -> None:
+        bar.start()
+        bar.start_task(task)
 
-        summary = collect(config, on_episode)
+    def on_episode(event: EpisodeDone) -> None:
+        nonlocal steps, successes, done
+        steps, successes, done = steps + event.length, successes + event.success, done + 1
+        elapsed = bar.tasks[0].elapsed or 1e-9
+        bar.update(task, advance=1, rate=f"{steps / elapsed:,.0f} steps/s", success=f"success {successes / done:.0%}")
+
+    try:
+        summary = collect(config, on_episode, on_start)
+    finally:
+        bar.stop()
     target = summary.shards[0] if len(summary.shards) == 1 else config.output
     if json_out:
         print_json({"episodes": summary.episodes, "steps": summary.steps, "success_rate": summary.success_rate,

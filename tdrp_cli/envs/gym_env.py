@@ -4,18 +4,14 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from tdrp_cli.envs._imports import gymnasium_robotics
 from tdrp_cli.envs.spec import EnvSpec, parse_literal
 from tdrp_cli.errors import EnvSpecError
 
 
 def make_gym_env(spec: EnvSpec) -> gym.Env:
     kwargs = {key: parse_literal(value) for key, value in spec.options.items()}
-    try:
-        import gymnasium_robotics  # noqa: F401  (registers the robotics ids too)
-
-        gym.register_envs(gymnasium_robotics)
-    except ImportError:  # pragma: no cover - a dependency, present in every install
-        pass
+    gymnasium_robotics()  # registers the robotics ids too
     try:
         return gym.make(spec.name, **kwargs)
     except gym.error.Error as exc:

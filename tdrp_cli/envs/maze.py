@@ -16,6 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from tdrp_cli.envs._imports import gymnasium_robotics
 from tdrp_cli.envs.spec import EnvSpec, parse_choice
 from tdrp_cli.errors import EnvSpecError
 
@@ -185,7 +186,7 @@ def make_maze_env(spec: EnvSpec) -> tuple[gym.Env, MazeLayout]:
         )
     layout = MazeLayout.load(spec.name)
     start = parse_choice(spec, "start", ("fixed", "random"))
-    import gymnasium_robotics  # noqa: F401  (registers PointMaze)
+    gymnasium_robotics()
     from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
 
     env = PointMazeEnv(

@@ -75,6 +75,7 @@ class Waypoint:
     pos: Callable[[], np.ndarray]
     gripper: float
     tol: float = 0.01  # metres from the target that count as reached
+    rot_tol: float = 0.2  # and radians from the target orientation
     min_steps: int = 0  # e.g. to let the gripper close
     max_steps: int = 100  # give up waiting and move on (the noise may keep it from settling)
     gain: float = 1.0
@@ -116,10 +117,7 @@ class ScriptedExpert:
         """The active waypoint, moving on once it is reached (and held `min_steps`) or timed out."""
         while self._index < len(self._plan) - 1:
             waypoint = self._plan[self._index]
-            if waypoint.until is not None:
-                reached = waypoint.until()
-            else:
-                reached = np.linalg.norm(waypoint.pos() - self.arm.pos) < waypoint.tol
+            reached = waypoint.until() if waypoint.until is not None else self._reached(waypoint)
             if (reached and self._steps >= waypoint.min_steps) or self._steps >= waypoint.max_steps:
                 self._index += 1
                 self._steps = 0
@@ -127,6 +125,11 @@ class ScriptedExpert:
                 break
         self._steps += 1
         return self._plan[self._index]
+
+    def _reached(self, waypoint: Waypoint) -> bool:
+        target_mat = waypoint.mat() if waypoint.mat else self.orientation
+        rot_error = np.linalg.norm(_rotation_vector(target_mat @ self.arm.mat.T))
+        return np.linalg.norm(waypoint.pos() - self.arm.pos) < waypoint.tol and rot_error < waypoint.rot_tol
 
     def _orientation(self) -> np.ndarray:
         return DOWN
@@ -168,6 +171,7 @@ class DoorExpert(ScriptedExpert):
 
     unlatched = 0.9  # rad of handle turn after which the latch clears the frame
     lead = 0.04  # m ahead of the grasped point along the mechanism's circle
+    pull_gain = 1.5  # stiffer than tracking: the hinge has friction, too hard a pull slips the grasp
 
     def _body(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         body_id = self.raw.sim.model.body_name2id(name)
@@ -185,11 +189,13 @@ class DoorExpert(ScriptedExpert):
         return np.asarray(self.raw._handle_xpos, dtype=float).copy()
 
     def _orientation(self) -> np.ndarray:
-        """Fingers across the handle bar (the latch body's x axis), yaw folded into +-90 degrees."""
+        """Hand level, pointing at the door along the handle's axis, fingers above and below the
+        bar: from above, the hand (wide along its finger axis) would hit the door panel."""
         _, latch = self._body(self.raw.door.latch_body)
-        yaw = np.arctan2(latch[1, 0], latch[0, 0])
-        yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-        return _rot_z(yaw) @ DOWN
+        point = latch[:, 1] * [1.0, 1.0, 0.0]  # the latch turns about its y axis, into the door
+        point /= np.linalg.norm(point)
+        fingers = np.array([0.0, 0.0, 1.0])
+        return np.column_stack([fingers, np.cross(point, fingers), point])
 
     def _grasp(self) -> None:
         """Remember the grasp in the latch body's frame, to follow the handle from then on."""
@@ -227,13 +233,19 @@ class DoorExpert(ScriptedExpert):
         return False
 
     def waypoints(self) -> list[Waypoint]:
-        below = np.array([0.0, 0.0, -0.01])
+        front = -0.10 * self.orientation[:, 2]
+        start = self.arm.pos
+        # Yaw the down-pointing hand half a turn first (in two steps, so OSC turns it the way
+        # meant): the wrist then has room to roll both into the side grasp and with the handle.
+        quarter, half = _rot_z(np.pi / 2) @ DOWN, _rot_z(np.pi) @ DOWN
         return [
-            Waypoint(lambda: self._handle() + [0.0, 0.0, 0.10], OPEN, tol=0.02, max_steps=60),
-            Waypoint(lambda: self._handle() + below, OPEN, tol=0.01, max_steps=60),
-            Waypoint(lambda: self._handle() + below, CLOSED, until=self._grasped),
+            Waypoint(lambda: start, OPEN, tol=0.05, mat=lambda: quarter, max_steps=40),
+            Waypoint(lambda: start, OPEN, tol=0.05, mat=lambda: half, max_steps=40),
+            Waypoint(lambda: self._handle() + front, OPEN, tol=0.02, rot_tol=0.1, max_steps=80),
+            Waypoint(self._handle, OPEN, tol=0.01, rot_tol=0.1, max_steps=60),
+            Waypoint(self._handle, CLOSED, until=self._grasped),
             Waypoint(self._turn_target, CLOSED, mat=self._hand, until=self._handle_turned, max_steps=80),
-            Waypoint(self._pull_target, CLOSED, mat=self._hand, max_steps=10**9),
+            Waypoint(self._pull_target, CLOSED, mat=self._hand, gain=self.pull_gain, max_steps=10**9),
         ]
 
 

@@ -1,0 +1,1 @@
+"""Reinforcement learning with stable-baselines3: loading policies safely, presets, training."""

@@ -1,0 +1,71 @@
+"""Load an SB3 PPO zip without unpickling anything.
+
+An SB3 zip stores some fields (spaces, schedules, the policy class) as cloudpickle blobs, and
+unpickling a file can run code. Every such field is replaced here by an object built from the env
+or from the readable text SB3 keeps beside the blob; the weights load with `weights_only=True`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from tdrp_cli.errors import PolicyError
+
+_CONSTANT = re.compile(r"ConstantSchedule\(val=([-+0-9.eE]+)\)")
+
+
+def _constant_schedule(entry: dict[str, Any], key: str, path: Path):
+    from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
+
+    match = _CONSTANT.search(str(entry.get("value_schedule", "")))
+    if not match:
+        raise PolicyError(f"{path}: {key} is not a constant schedule; tdrp loads only constant ones safely")
+    return FloatSchedule(ConstantSchedule(float(match.group(1))))
+
+
+def _check_space(entry: dict[str, Any], space, key: str, path: Path):
+    stored = tuple(entry.get("_shape") or ())
+    if stored != tuple(space.shape):
+        raise PolicyError(f"{path}: policy {key} has shape {stored}, the env's is {tuple(space.shape)}")
+    return space
+
+
+def load_ppo(path: Path, env) -> Any:
+    """`PPO.load` with every pickled field replaced; raises `PolicyError` on anything unknown."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    if not path.is_file():
+        raise PolicyError(f"{path}: no such policy file")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PolicyError(f"{path}: not a stable-baselines3 zip ({exc})") from None
+    custom: dict[str, Any] = {}
+    for key, entry in data.items():
+        if not (isinstance(entry, dict) and ":serialized:" in entry):
+            continue
+        if key == "observation_space":
+            custom[key] = _check_space(entry, env.observation_space, key, path)
+        elif key == "action_space":
+            custom[key] = _check_space(entry, env.action_space, key, path)
+        elif key == "policy_class" and "ActorCriticPolicy." in str(entry.get("__init__", "")):
+            custom[key] = ActorCriticPolicy
+        elif key == "rollout_buffer_class" and "RolloutBuffer." in str(entry.get("__init__", "")):
+            custom[key] = RolloutBuffer
+        elif key in ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate"):
+            custom[key] = _constant_schedule(entry, key, path)
+        else:
+            raise PolicyError(f"{path}: field {key!r} is pickled ({entry.get(':type:')}); refusing to unpickle it")
+    try:
+        return PPO.load(path, custom_objects=custom, device="cpu")
+    except PolicyError:
+        raise
+    except Exception as exc:  # shape mismatches in the state dict, a non-PPO zip, ...
+        raise PolicyError(f"{path}: cannot load as a PPO policy ({exc})") from None
