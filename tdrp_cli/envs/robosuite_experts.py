@@ -169,7 +169,7 @@ class DoorExpert(ScriptedExpert):
     turns on, and the hand turns with the handle, so the arm follows the mechanism.
     """
 
-    unlatched = 0.9  # rad of handle turn after which the latch clears the frame
+    unlatched = 1.35  # rad of handle turn after which the latch clears the frame (measured: ~1.3)
     lead = 0.04  # m ahead of the grasped point along the mechanism's circle
     pull_gain = 1.5  # stiffer than tracking: the hinge has friction, too hard a pull slips the grasp
 

@@ -1,0 +1,3 @@
+from tdrp_cli.cli.app import main
+
+main()

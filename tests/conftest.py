@@ -1,0 +1,53 @@
+"""Shared fixtures: the real `tdrp` command, run as a user runs it, on tiny real data."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "datasets" / "maze-medium-expert.mcap"
+
+
+@dataclass
+class Result:
+    code: int
+    stdout: str
+    stderr: str
+
+    def json(self):
+        return json.loads(self.stdout)
+
+    def error_line(self) -> str:
+        lines = [line for line in self.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1, f"expected one line on stderr, got: {self.stderr!r}"
+        assert "Traceback" not in self.stderr
+        return lines[0]
+
+
+def tdrp_command() -> list[str]:
+    return [sys.executable, "-m", "tdrp_cli"]
+
+
+def run_tdrp(*args: str, env: dict | None = None, timeout: float = 300) -> Result:
+    full_env = {**os.environ, "COLUMNS": "200", **(env or {})}
+    full_env.pop("TDRP_DEBUG", None) if env is None or "TDRP_DEBUG" not in env else None
+    proc = subprocess.run([*tdrp_command(), *map(str, args)], capture_output=True, text=True,
+                          env=full_env, timeout=timeout)
+    return Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """Six expert episodes on umaze with two distractor dims, recorded by the real command."""
+    out = tmp_path_factory.mktemp("data") / "tiny.mcap"
+    result = run_tdrp("collect", "maze:umaze?start=random&distractors=2", "--policy", "expert",
+                      "--episodes", "6", "--seed", "3", "-o", out)
+    assert result.code == 0, result.stderr
+    return out

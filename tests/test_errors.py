@@ -1,0 +1,120 @@
+"""Every bad input: exit code 2, one line on stderr naming the file and the problem, no traceback,
+and nothing already written is lost."""
+
+from __future__ import annotations
+
+import uuid
+
+import pytest
+from conftest import run_tdrp
+from mcap.writer import Writer
+
+from tdrp_cli.data.schema import METADATA_NAME, DatasetMeta
+
+
+def foreign_mcap(path, metadata=None, schema_name="foxglove.Log"):
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        if metadata:
+            writer.add_metadata(METADATA_NAME, metadata)
+        schema = writer.register_schema(schema_name, "protobuf", b"")
+        channel = writer.register_channel("/tdrp/step", "protobuf", schema)
+        writer.add_message(channel, 0, b"", 0)
+        writer.finish()
+    return path
+
+
+def good_meta(**changes) -> dict[str, str]:
+    meta = DatasetMeta("maze:medium", 8, 2, ["o"] * 8, ["a"] * 2, 0.01, "random", 0, uuid.uuid4().hex).to_record()
+    return {**meta, **changes}
+
+
+def bad_files(tmp_path, tiny_dataset):
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    (tmp_path / "random.mcap").write_bytes(bytes(range(256)) * 20)
+    raw = tiny_dataset.read_bytes()
+    (tmp_path / "truncated.mcap").write_bytes(raw[: len(raw) // 2])
+    foreign_mcap(tmp_path / "foreign.mcap")
+    foreign_mcap(tmp_path / "schema.mcap", metadata=good_meta())
+    foreign_mcap(tmp_path / "version.mcap", metadata=good_meta(format_version="99"), schema_name="tdrp.Step")
+    (tmp_path / "nodir").mkdir()
+    return {
+        "missing.mcap": "no such file",
+        "empty.mcap": "empty file",
+        "random.mcap": "not an MCAP file",
+        "truncated.mcap": "truncated; run tdrp recover",
+        "foreign.mcap": "not a tdrp dataset",
+        "schema.mcap": "not a tdrp dataset",
+        "version.mcap": "format version 99",
+        "nodir": "holds no .mcap shards",
+        "*.nomatch": "matches no file",
+    }
+
+
+def test_bad_datasets_give_one_line_and_exit_2(tmp_path, tiny_dataset):
+    for name, problem in bad_files(tmp_path, tiny_dataset).items():
+        result = run_tdrp("info", tmp_path / name)
+        assert result.code == 2, (name, result.stderr)
+        line = result.error_line()
+        assert problem in line and name in line, (name, line)
+
+
+def test_debug_variable_shows_the_traceback(tmp_path):
+    result = run_tdrp("info", tmp_path / "missing.mcap", env={"TDRP_DEBUG": "1"})
+    assert result.code != 0 and "Traceback" in result.stderr
+
+
+@pytest.mark.parametrize("args,problem", [
+    (["collect", "bogus:x", "-o", "x.mcap"], "unknown env family"),
+    (["collect", "maze:medium?start=sideways", "-o", "x.mcap"], "start='sideways'"),
+    (["collect", "maze:medium?colour=red", "-o", "x.mcap"], "unknown maze option"),
+    (["collect", "maze:nowhere", "-o", "x.mcap"], "unknown maze 'nowhere'"),
+    (["collect", "gym:Nope-v0", "-o", "x.mcap"], "Nope"),
+    (["collect", "maze:medium", "--episodes", "x", "-o", "x.mcap"], "--episodes"),
+    (["collect", "maze:medium", "--episodes", "0", "-o", "x.mcap"], "--episodes must be >= 1"),
+    (["collect", "maze:medium", "--bogus", "-o", "x.mcap"], "--bogus"),
+    (["collect", "maze:medium"], "--output"),
+    (["collect", "maze:medium", "--policy", "nope", "-o", "x.mcap"], "unknown policy"),
+    (["collect", "maze:medium", "--policy", "missing.zip", "-o", "x.mcap"], "missing.zip: no such policy file"),
+    (["collect", "gym:CartPole-v1", "--policy", "expert", "-o", "x.mcap"], "no scripted expert"),
+    (["collect", "maze:medium", "-o", "nodir/x.mcap"], "no such directory"),
+])
+def test_bad_commands_give_one_line_and_exit_2(tmp_path, args, problem):
+    result = run_tdrp(*[str(tmp_path / a) if a.endswith((".mcap", ".zip")) else a for a in args])
+    assert result.code == 2, result.stderr
+    assert problem in result.error_line()
+    assert not list(tmp_path.glob("*.mcap*"))  # nothing written
+
+
+def test_bad_policy_zip(tmp_path):
+    (tmp_path / "bad.zip").write_bytes(b"not a zip")
+    result = run_tdrp("collect", "maze:umaze", "--policy", tmp_path / "bad.zip", "-o", tmp_path / "x.mcap")
+    assert result.code == 2 and "bad.zip: not a stable-baselines3 zip" in result.error_line()
+
+
+def test_existing_output_is_never_overwritten_without_force(tmp_path, tiny_dataset):
+    before = tiny_dataset.read_bytes()
+    result = run_tdrp("collect", "maze:umaze", "--episodes", "1", "-o", tiny_dataset)
+    assert result.code == 2 and "already exists; pass --force" in result.error_line()
+    assert tiny_dataset.read_bytes() == before
+    result = run_tdrp("recover", tiny_dataset, "-o", tiny_dataset)
+    assert result.code == 2 and "must differ from the input" in result.error_line()
+    assert tiny_dataset.read_bytes() == before
+    target = tmp_path / "taken.mcap"
+    target.write_bytes(b"keep me")
+    result = run_tdrp("recover", tiny_dataset, "-o", target)
+    assert result.code == 2 and "already exists" in result.error_line() and target.read_bytes() == b"keep me"
+
+
+def test_recover_errors(tmp_path):
+    for name, content, problem in [("none.mcap", None, "no such file"), ("empty.mcap", b"", "empty file"),
+                                   ("random.mcap", bytes(range(256)), "not an MCAP file")]:
+        if content is not None:
+            (tmp_path / name).write_bytes(content)
+        result = run_tdrp("recover", tmp_path / name, "-o", tmp_path / "out.mcap")
+        assert result.code == 2 and problem in result.error_line() and name in result.error_line()
+    foreign_mcap(tmp_path / "foreign.mcap")
+    result = run_tdrp("recover", tmp_path / "foreign.mcap", "-o", tmp_path / "out.mcap")
+    assert result.code == 2 and "not a tdrp dataset" in result.error_line()
+    assert not (tmp_path / "out.mcap").exists()
