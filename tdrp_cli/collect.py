@@ -7,6 +7,7 @@ dropped, every finished one is kept and the shard is closed cleanly.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import queue
@@ -15,7 +16,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,7 @@ def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) 
         obs = next_obs
         if terminated or truncated:
             break
-    observations, actions, rewards, terms, truncs, succ = zip(*rows)
+    observations, actions, rewards, terms, truncs, succ = zip(*rows, strict=True)
     return EpisodeRecord(
         episode=episode,
         seed=seed,
@@ -152,13 +153,16 @@ def dataset_meta(config: CollectConfig, env, policy_name: str, dataset_id: str, 
         shard=shard,
         shards=config.num_envs,
         tool_version=__version__,
-        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
     )
 
 
-def _record_shard(config: CollectConfig, shard: int, dataset_id: str, stop: StopFlag) -> Iterator[EpisodeDone]:
-    env = make_env(config.env_spec)
-    policy = make_policy(config.policy, env)
+def _record_shard(
+    config: CollectConfig, shard: int, dataset_id: str, stop: StopFlag, env=None, policy=None
+) -> Iterator[EpisodeDone]:
+    if env is None:
+        env = make_env(config.env_spec)
+        policy = make_policy(config.policy, env)
     path = config.shard_paths()[shard]
     with TrajectoryWriter(path, dataset_meta(config, env, policy.name, dataset_id, shard)) as writer:
         for episode in config.episode_ids(shard):
@@ -197,12 +201,15 @@ def _check_output(config: CollectConfig) -> None:
         raise OptionError(f"{config.output.parent}: no such directory")
 
 
-def validate(config: CollectConfig) -> None:
-    """Fail on a bad env spec, policy or output path before anything is written."""
+def validate(config: CollectConfig):
+    """Fail on a bad env spec, policy or output path before anything is written.
+
+    Returns the env and policy it built, for the first shard to reuse.
+    """
     env = make_env(config.env_spec)
-    make_policy(config.policy, env)
-    env.close()
+    policy = make_policy(config.policy, env)
     _check_output(config)
+    return env, policy
 
 
 def collect(
@@ -214,7 +221,7 @@ def collect(
 
     `on_start` runs once the config is known to be good, before the first episode.
     """
-    validate(config)
+    env, policy = validate(config)
     if on_start is not None:
         on_start()
     dataset_id = uuid.uuid4().hex
@@ -230,11 +237,12 @@ def collect(
     if config.num_envs == 1:
         previous = signal.signal(signal.SIGINT, stop)
         try:
-            for event in _record_shard(config, 0, dataset_id, stop):
+            for event in _record_shard(config, 0, dataset_id, stop, env, policy):
                 record(event)
         finally:
             signal.signal(signal.SIGINT, previous)
     else:
+        env.close()
         _collect_parallel(config, dataset_id, stop, record)
     lengths = [d.length for d in done]
     return CollectSummary(
@@ -250,40 +258,40 @@ def collect(
 
 
 def _collect_parallel(config: CollectConfig, dataset_id: str, stop: StopFlag, record) -> None:
+    """K spawned workers, one shard each; their episode events feed `record` here."""
     context = mp.get_context("spawn")
     events = context.Queue()
-    workers = [context.Process(target=_worker, args=(config, k, dataset_id, events), daemon=True)
-               for k in range(config.num_envs)]
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # workers must not inherit a handler race
+    workers = [
+        context.Process(target=_worker, args=(config, k, dataset_id, events), daemon=True)
+        for k in range(config.num_envs)
+    ]
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # children start with SIGINT ignored
     for worker in workers:
         worker.start()
     signal.signal(signal.SIGINT, stop)
     failure: Exception | None = None
-    running = set(range(config.num_envs))
-    forwarded = False
+    running, forwarded = set(range(config.num_envs)), False
     try:
         while running:
             if stop.stopped and not forwarded:
-                for worker in workers:
-                    if worker.is_alive():
-                        _interrupt(worker)
+                _forward_interrupt(workers)  # `kill -INT` reaches only the parent
                 forwarded = True
             try:
                 event = events.get(timeout=0.1)
             except queue.Empty:
-                dead = [k for k in running if not workers[k].is_alive() and workers[k].exitcode not in (None, 0)]
-                if dead:
-                    failure = failure or RuntimeError(f"collect worker {dead[0]} died (exit code {workers[dead[0]].exitcode})")
-                    running -= set(dead)
+                dead = {k for k in running if workers[k].exitcode not in (None, 0)}
+                if dead and failure is None:
+                    k = min(dead)
+                    failure = RuntimeError(f"collect worker {k} died (exit code {workers[k].exitcode})")
+                running -= dead
                 continue
             if isinstance(event, EpisodeDone):
                 record(event)
-            else:
-                kind, shard, exc = event
-                running.discard(shard)
-                if kind == "error":
-                    failure = failure or exc
-                    stop.stopped = True
+                continue
+            kind, shard, exc = event
+            running.discard(shard)
+            if kind == "error" and failure is None:
+                failure, stop.stopped = exc, True
     finally:
         signal.signal(signal.SIGINT, previous)
         for worker in workers:
@@ -292,9 +300,8 @@ def _collect_parallel(config: CollectConfig, dataset_id: str, stop: StopFlag, re
         raise failure
 
 
-def _interrupt(worker) -> None:
-    """Forward SIGINT to a worker (a `kill -INT` reaches only the parent)."""
-    try:
-        os.kill(worker.pid, signal.SIGINT)
-    except ProcessLookupError:
-        pass
+def _forward_interrupt(workers) -> None:
+    for worker in workers:
+        if worker.is_alive():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(worker.pid, signal.SIGINT)

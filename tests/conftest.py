@@ -38,8 +38,9 @@ def tdrp_command() -> list[str]:
 def run_tdrp(*args: str, env: dict | None = None, timeout: float = 300) -> Result:
     full_env = {**os.environ, "COLUMNS": "200", **(env or {})}
     full_env.pop("TDRP_DEBUG", None) if env is None or "TDRP_DEBUG" not in env else None
-    proc = subprocess.run([*tdrp_command(), *map(str, args)], capture_output=True, text=True,
-                          env=full_env, timeout=timeout)
+    proc = subprocess.run(
+        [*tdrp_command(), *map(str, args)], capture_output=True, text=True, env=full_env, timeout=timeout
+    )
     return Result(proc.returncode, proc.stdout, proc.stderr)
 
 
@@ -47,7 +48,17 @@ def run_tdrp(*args: str, env: dict | None = None, timeout: float = 300) -> Resul
 def tiny_dataset(tmp_path_factory) -> Path:
     """Six expert episodes on umaze with two distractor dims, recorded by the real command."""
     out = tmp_path_factory.mktemp("data") / "tiny.mcap"
-    result = run_tdrp("collect", "maze:umaze?start=random&distractors=2", "--policy", "expert",
-                      "--episodes", "6", "--seed", "3", "-o", out)
+    result = run_tdrp(
+        "collect",
+        "maze:umaze?start=random&distractors=2",
+        "--policy",
+        "expert",
+        "--episodes",
+        "6",
+        "--seed",
+        "3",
+        "-o",
+        out,
+    )
     assert result.code == 0, result.stderr
     return out

@@ -35,7 +35,9 @@ def test_collect_then_info(tiny_dataset):
 
 
 def test_collect_json_summary_and_stderr_progress(tmp_path):
-    result = run_tdrp("collect", "maze:umaze", "--episodes", "2", "--max-steps", "30", "-o", tmp_path / "r.mcap", "--json")
+    result = run_tdrp(
+        "collect", "maze:umaze", "--episodes", "2", "--max-steps", "30", "-o", tmp_path / "r.mcap", "--json"
+    )
     assert result.code == 0
     summary = result.json()
     assert summary["episodes"] == 2 and summary["steps"] == 60 and summary["success_rate"] == 0.0
@@ -65,8 +67,9 @@ def test_random_policy_and_gym_family(tmp_path):
 
 
 def start(args, tmp_path):
-    return subprocess.Popen([*tdrp_command(), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=tmp_path)
+    return subprocess.Popen(
+        [*tdrp_command(), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+    )
 
 
 def wait_for_growth(path, minimum: int, timeout: float = 60) -> None:
@@ -80,7 +83,9 @@ def wait_for_growth(path, minimum: int, timeout: float = 60) -> None:
 
 def test_sigint_finishes_the_file_cleanly(tmp_path):
     out = tmp_path / "s.mcap"
-    proc = start(["collect", "maze:large?start=random", "--policy", "expert", "--episodes", "100000", "-o", out], tmp_path)
+    proc = start(
+        ["collect", "maze:large?start=random", "--policy", "expert", "--episodes", "100000", "-o", out], tmp_path
+    )
     wait_for_growth(out.with_name("s.mcap.active"), 50_000)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
@@ -93,8 +98,21 @@ def test_sigint_finishes_the_file_cleanly(tmp_path):
 
 def test_sigint_with_workers_keeps_every_shard(tmp_path):
     out = tmp_path / "p"
-    proc = start(["collect", "maze:large?start=random", "--policy", "expert", "--episodes", "100000",
-                  "--num-envs", "2", "-o", out], tmp_path)
+    proc = start(
+        [
+            "collect",
+            "maze:large?start=random",
+            "--policy",
+            "expert",
+            "--episodes",
+            "100000",
+            "--num-envs",
+            "2",
+            "-o",
+            out,
+        ],
+        tmp_path,
+    )
     for shard in ("shard-000", "shard-001"):
         wait_for_growth(out / f"{shard}.mcap.active", 20_000)
     proc.send_signal(signal.SIGINT)

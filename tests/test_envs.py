@@ -45,8 +45,12 @@ def test_layout_file_and_its_errors(tmp_path):
     good.write_text("#####\n#S#G#\n#.#.#\n#...#\n#####\n")
     env = make_env(f"maze:{good}")
     assert maze_layout_of(env).cell_distances[1, 1] == 6  # around the wall, not through it
-    for text, problem in [("####\n#S.#\n####\n", "goal"), ("#####\n#S.G.\n#####\n", "enclosed"),
-                          ("#####\n#SxG#\n#####\n", "unknown characters"), ("#####\n#S#G#\n#####\n", "cannot reach")]:
+    for text, problem in [
+        ("####\n#S.#\n####\n", "goal"),
+        ("#####\n#S.G.\n#####\n", "enclosed"),
+        ("#####\n#SxG#\n#####\n", "unknown characters"),
+        ("#####\n#S#G#\n#####\n", "cannot reach"),
+    ]:
         bad = tmp_path / "bad.txt"
         bad.write_text(text)
         with pytest.raises(EnvSpecError, match=problem):
@@ -81,7 +85,7 @@ def test_reset_with_seed_is_reproducible():
     env = make_env("maze:medium?start=random&distractors=2")
     first = [env.reset(seed=5)[0]] + [env.step(np.ones(2, np.float32))[0] for _ in range(3)]
     second = [env.reset(seed=5)[0]] + [env.step(np.ones(2, np.float32))[0] for _ in range(3)]
-    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+    assert all(np.array_equal(a, b) for a, b in zip(first, second, strict=True))
 
 
 @pytest.mark.parametrize("spec", ["maze:umaze?start=random", "maze:medium?start=random", "maze:medium"])

@@ -65,21 +65,24 @@ def test_debug_variable_shows_the_traceback(tmp_path):
     assert result.code != 0 and "Traceback" in result.stderr
 
 
-@pytest.mark.parametrize("args,problem", [
-    (["collect", "bogus:x", "-o", "x.mcap"], "unknown env family"),
-    (["collect", "maze:medium?start=sideways", "-o", "x.mcap"], "start='sideways'"),
-    (["collect", "maze:medium?colour=red", "-o", "x.mcap"], "unknown maze option"),
-    (["collect", "maze:nowhere", "-o", "x.mcap"], "unknown maze 'nowhere'"),
-    (["collect", "gym:Nope-v0", "-o", "x.mcap"], "Nope"),
-    (["collect", "maze:medium", "--episodes", "x", "-o", "x.mcap"], "--episodes"),
-    (["collect", "maze:medium", "--episodes", "0", "-o", "x.mcap"], "--episodes must be >= 1"),
-    (["collect", "maze:medium", "--bogus", "-o", "x.mcap"], "--bogus"),
-    (["collect", "maze:medium"], "--output"),
-    (["collect", "maze:medium", "--policy", "nope", "-o", "x.mcap"], "unknown policy"),
-    (["collect", "maze:medium", "--policy", "missing.zip", "-o", "x.mcap"], "missing.zip: no such policy file"),
-    (["collect", "gym:CartPole-v1", "--policy", "expert", "-o", "x.mcap"], "no scripted expert"),
-    (["collect", "maze:medium", "-o", "nodir/x.mcap"], "no such directory"),
-])
+@pytest.mark.parametrize(
+    "args,problem",
+    [
+        (["collect", "bogus:x", "-o", "x.mcap"], "unknown env family"),
+        (["collect", "maze:medium?start=sideways", "-o", "x.mcap"], "start='sideways'"),
+        (["collect", "maze:medium?colour=red", "-o", "x.mcap"], "unknown maze option"),
+        (["collect", "maze:nowhere", "-o", "x.mcap"], "unknown maze 'nowhere'"),
+        (["collect", "gym:Nope-v0", "-o", "x.mcap"], "Nope"),
+        (["collect", "maze:medium", "--episodes", "x", "-o", "x.mcap"], "--episodes"),
+        (["collect", "maze:medium", "--episodes", "0", "-o", "x.mcap"], "--episodes must be >= 1"),
+        (["collect", "maze:medium", "--bogus", "-o", "x.mcap"], "--bogus"),
+        (["collect", "maze:medium"], "--output"),
+        (["collect", "maze:medium", "--policy", "nope", "-o", "x.mcap"], "unknown policy"),
+        (["collect", "maze:medium", "--policy", "missing.zip", "-o", "x.mcap"], "missing.zip: no such policy file"),
+        (["collect", "gym:CartPole-v1", "--policy", "expert", "-o", "x.mcap"], "no scripted expert"),
+        (["collect", "maze:medium", "-o", "nodir/x.mcap"], "no such directory"),
+    ],
+)
 def test_bad_commands_give_one_line_and_exit_2(tmp_path, args, problem):
     result = run_tdrp(*[str(tmp_path / a) if a.endswith((".mcap", ".zip")) else a for a in args])
     assert result.code == 2, result.stderr
@@ -108,8 +111,11 @@ def test_existing_output_is_never_overwritten_without_force(tmp_path, tiny_datas
 
 
 def test_recover_errors(tmp_path):
-    for name, content, problem in [("none.mcap", None, "no such file"), ("empty.mcap", b"", "empty file"),
-                                   ("random.mcap", bytes(range(256)), "not an MCAP file")]:
+    for name, content, problem in [
+        ("none.mcap", None, "no such file"),
+        ("empty.mcap", b"", "empty file"),
+        ("random.mcap", bytes(range(256)), "not an MCAP file"),
+    ]:
         if content is not None:
             (tmp_path / name).write_bytes(content)
         result = run_tdrp("recover", tmp_path / name, "-o", tmp_path / "out.mcap")

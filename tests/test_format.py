@@ -26,8 +26,17 @@ from tdrp_cli.data.writer import EpisodeRecord, TrajectoryWriter
 
 
 def make_meta(obs_dim: int, action_dim: int) -> DatasetMeta:
-    return DatasetMeta("maze:medium", obs_dim, action_dim, [f"o{i}" for i in range(obs_dim)],
-                       [f"a{i}" for i in range(action_dim)], 0.01, "random", 0, uuid.uuid4().hex)
+    return DatasetMeta(
+        "maze:medium",
+        obs_dim,
+        action_dim,
+        [f"o{i}" for i in range(obs_dim)],
+        [f"a{i}" for i in range(action_dim)],
+        0.01,
+        "random",
+        0,
+        uuid.uuid4().hex,
+    )
 
 
 def random_episodes(rng, count: int, obs_dim: int, action_dim: int) -> list[EpisodeRecord]:
@@ -36,13 +45,19 @@ def random_episodes(rng, count: int, obs_dim: int, action_dim: int) -> list[Epis
         n = int(rng.integers(1, 400))
         term = np.zeros(n, bool)
         term[-1] = rng.random() < 0.5
-        episodes.append(EpisodeRecord(
-            episode=e * 7 + 2**40, seed=int(rng.integers(2**32)),
-            obs=rng.standard_normal((n, obs_dim)).astype(np.float32),
-            actions=rng.uniform(-1, 1, (n, action_dim)).astype(np.float32),
-            rewards=(rng.random(n) < 0.1).astype(np.float32) * rng.standard_normal(n).astype(np.float32),
-            terminated=term, truncated=~term & (np.arange(n) == n - 1),
-            success=rng.random(n) < 0.2, final_obs=rng.standard_normal(obs_dim).astype(np.float32)))
+        episodes.append(
+            EpisodeRecord(
+                episode=e * 7 + 2**40,
+                seed=int(rng.integers(2**32)),
+                obs=rng.standard_normal((n, obs_dim)).astype(np.float32),
+                actions=rng.uniform(-1, 1, (n, action_dim)).astype(np.float32),
+                rewards=(rng.random(n) < 0.1).astype(np.float32) * rng.standard_normal(n).astype(np.float32),
+                terminated=term,
+                truncated=~term & (np.arange(n) == n - 1),
+                success=rng.random(n) < 0.2,
+                final_obs=rng.standard_normal(obs_dim).astype(np.float32),
+            )
+        )
     return episodes
 
 
@@ -58,8 +73,14 @@ def test_roundtrip_is_exact(tmp_path, obs_dim, action_dim):
     episodes = random_episodes(np.random.default_rng(obs_dim), 9, obs_dim, action_dim)
     data = load_dataset(write(tmp_path / "d.mcap", episodes, obs_dim, action_dim))
     assert data.num_episodes == 9 and data.num_steps == sum(e.length for e in episodes)
-    for name, field in [("obs", "obs"), ("actions", "actions"), ("rewards", "rewards"),
-                        ("terminated", "terminated"), ("truncated", "truncated"), ("success", "success")]:
+    for name, field in [
+        ("obs", "obs"),
+        ("actions", "actions"),
+        ("rewards", "rewards"),
+        ("terminated", "terminated"),
+        ("truncated", "truncated"),
+        ("success", "success"),
+    ]:
         assert np.array_equal(getattr(data, name), np.concatenate([getattr(e, field) for e in episodes])), name
     assert np.array_equal(data.final_obs, np.stack([e.final_obs for e in episodes]))
     assert data.episode_ids.tolist() == [e.episode for e in episodes]
@@ -71,8 +92,10 @@ def test_roundtrip_is_exact(tmp_path, obs_dim, action_dim):
     assert np.array_equal(data.episode_states(e), np.concatenate([episodes[e].obs, episodes[e].final_obs[None]]))
     streamed = list(iter_episodes([tmp_path / "d.mcap"]))
     assert [s.summary.episode for s in streamed] == [e.episode for e in episodes]
-    assert all(np.array_equal(s.obs, e.obs) and np.array_equal(s.actions, e.actions)
-               for s, e in zip(streamed, episodes))
+    assert all(
+        np.array_equal(s.obs, e.obs) and np.array_equal(s.actions, e.actions)
+        for s, e in zip(streamed, episodes, strict=True)
+    )
 
 
 def test_layout_varint_lengths():
@@ -111,14 +134,24 @@ def test_protobuf_fallback_reads_a_foreign_writer(tmp_path):
         writer = Writer(stream)
         writer.start()
         writer.add_metadata(METADATA_NAME, make_meta(8, 2).to_record())
-        step_ch = writer.register_channel(STEP_TOPIC, "protobuf", writer.register_schema(STEP_TYPE, "protobuf", schema_data()))
-        ep_ch = writer.register_channel(EPISODE_TOPIC, "protobuf",
-                                        writer.register_schema(EPISODE_TYPE, "protobuf", schema_data()))
+        step_ch = writer.register_channel(
+            STEP_TOPIC, "protobuf", writer.register_schema(STEP_TYPE, "protobuf", schema_data())
+        )
+        ep_ch = writer.register_channel(
+            EPISODE_TOPIC, "protobuf", writer.register_schema(EPISODE_TYPE, "protobuf", schema_data())
+        )
         for ep in episodes:
             for t in range(ep.length):
-                msg = step_cls(episode=ep.episode, t=t, obs=ep.obs[t].tolist(), action=ep.actions[t].tolist(),
-                               reward=float(ep.rewards[t]), terminated=bool(ep.terminated[t]),
-                               truncated=bool(ep.truncated[t]), success=bool(ep.success[t]))
+                msg = step_cls(
+                    episode=ep.episode,
+                    t=t,
+                    obs=ep.obs[t].tolist(),
+                    action=ep.actions[t].tolist(),
+                    reward=float(ep.rewards[t]),
+                    terminated=bool(ep.terminated[t]),
+                    truncated=bool(ep.truncated[t]),
+                    success=bool(ep.success[t]),
+                )
                 writer.add_message(step_ch, t, msg.SerializeToString(), t)
             summary = episode_cls(episode=ep.episode, length=ep.length, final_obs=ep.final_obs.tolist())
             writer.add_message(ep_ch, ep.length, summary.SerializeToString(), ep.length)

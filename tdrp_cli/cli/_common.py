@@ -27,7 +27,9 @@ INTERRUPTED = 130  # the shell's code for a run ended by SIGINT
 
 stderr = Console(stderr=True)
 
-DataArg = Annotated[list[Path], typer.Argument(help="Dataset: MCAP files, directories of shards, or globs.", show_default=False)]
+DataArg = Annotated[
+    list[Path], typer.Argument(help="Dataset: MCAP files, directories of shards, or globs.", show_default=False)
+]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")]
 

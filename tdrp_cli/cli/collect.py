@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -15,18 +15,28 @@ from tdrp_cli.envs import SPEC_HELP
 
 def collect_command(
     env: Annotated[str, typer.Argument(help=f"Env spec. {SPEC_HELP}", show_default=False)],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Output .mcap file (a directory with --num-envs > 1).")],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Output .mcap file (a directory with --num-envs > 1).")
+    ],
     policy: Annotated[str, typer.Option(help="random, expert, or a stable-baselines3 PPO .zip.")] = "random",
     episodes: Annotated[int, typer.Option(help="Episodes to record.")] = 10,
     num_envs: Annotated[int, typer.Option(help="Worker processes, one shard each.")] = 1,
     seed: Annotated[int, typer.Option(help="Base seed; episode i is seeded from (seed, i).")] = 0,
-    max_steps: Annotated[Optional[int], typer.Option(help="Episode time limit (default: the env's).")] = None,
+    max_steps: Annotated[int | None, typer.Option(help="Episode time limit (default: the env's).")] = None,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Record rollouts (random, scripted expert, or a trained policy) to MCAP shards."""
-    config = CollectConfig(env=env, output=output, policy=policy, episodes=episodes, seed=seed,
-                           max_steps=max_steps, num_envs=num_envs, force=force)
+    config = CollectConfig(
+        env=env,
+        output=output,
+        policy=policy,
+        episodes=episodes,
+        seed=seed,
+        max_steps=max_steps,
+        num_envs=num_envs,
+        force=force,
+    )
     steps = successes = done = 0
     bar = progress_bar("rate", "success")
     task = bar.add_task("collect", total=episodes, rate="", success="", start=False)
@@ -47,13 +57,24 @@ def collect_command(
         bar.stop()
     target = summary.shards[0] if len(summary.shards) == 1 else config.output
     if json_out:
-        print_json({"episodes": summary.episodes, "steps": summary.steps, "success_rate": summary.success_rate,
-                    "mean_length": summary.mean_length, "mean_return": summary.mean_return,
-                    "seconds": round(summary.seconds, 3), "output": str(target),
-                    "shards": [str(p) for p in summary.shards], "interrupted": summary.interrupted})
+        print_json(
+            {
+                "episodes": summary.episodes,
+                "steps": summary.steps,
+                "success_rate": summary.success_rate,
+                "mean_length": summary.mean_length,
+                "mean_return": summary.mean_return,
+                "seconds": round(summary.seconds, 3),
+                "output": str(target),
+                "shards": [str(p) for p in summary.shards],
+                "interrupted": summary.interrupted,
+            }
+        )
     else:
-        typer.echo(f"{'interrupted: ' if summary.interrupted else ''}recorded {summary.episodes} episodes, "
-                   f"{summary.steps} steps, success {summary.success_rate:.1%}, mean length {summary.mean_length:.1f}, "
-                   f"mean return {summary.mean_return:.3f} -> {target} ({summary.seconds:.1f} s)")
+        typer.echo(
+            f"{'interrupted: ' if summary.interrupted else ''}recorded {summary.episodes} episodes, "
+            f"{summary.steps} steps, success {summary.success_rate:.1%}, mean length {summary.mean_length:.1f}, "
+            f"mean return {summary.mean_return:.3f} -> {target} ({summary.seconds:.1f} s)"
+        )
     if summary.interrupted:
         sys.exit(INTERRUPTED)

@@ -20,10 +20,19 @@ def recover_command(
     """Rewrite a damaged shard into a valid one holding every complete episode."""
     report = recover(broken, output, force=force)
     if json_out:
-        print_json({"kept_episodes": report.kept_episodes, "kept_steps": report.kept_steps,
-                    "dropped_episodes": report.dropped_episodes, "dropped_steps": report.dropped_steps,
-                    "was_complete": report.was_complete, "output": str(report.output)})
+        print_json(
+            {
+                "kept_episodes": report.kept_episodes,
+                "kept_steps": report.kept_steps,
+                "dropped_episodes": report.dropped_episodes,
+                "dropped_steps": report.dropped_steps,
+                "was_complete": report.was_complete,
+                "output": str(report.output),
+            }
+        )
         return
     note = " (the input was already complete)" if report.was_complete else ""
-    typer.echo(f"kept {report.kept_episodes} episodes ({report.kept_steps} steps), lost {report.dropped_episodes} "
-               f"unfinished episode(s) ({report.dropped_steps} steps) -> {report.output}{note}")
+    typer.echo(
+        f"kept {report.kept_episodes} episodes ({report.kept_steps} steps), lost {report.dropped_episodes} "
+        f"unfinished episode(s) ({report.dropped_steps} steps) -> {report.output}{note}"
+    )

@@ -19,8 +19,10 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 
 from tdrp_cli.data.schema import (
     EPISODE_TOPIC,
@@ -135,6 +137,27 @@ def resolve_paths(paths: Sequence[str | Path]) -> list[Path]:
     return found
 
 
+def _summary(reader: SeekingReader) -> Summary | None:
+    """The summary section of a finished file; None for an unfinished or unindexed one."""
+    try:
+        return reader.get_summary()
+    except (McapError, struct.error, ValueError, OSError):
+        return None
+
+
+def step_count(path: Path) -> int | None:
+    """Steps in a finished shard, from its statistics record, without reading the data."""
+    try:
+        with open(path, "rb") as stream:
+            summary = _summary(SeekingReader(stream))
+    except (OSError, McapError):
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    steps = [cid for cid, channel in summary.channels.items() if channel.topic == STEP_TOPIC]
+    return sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in steps)
+
+
 def _decompress(chunk: Chunk, path: Path) -> bytes:
     if chunk.compression == "zstd":
         import zstandard
@@ -178,35 +201,54 @@ class ShardDecoder:
             raise self._fail("empty file, not a tdrp dataset")
         try:
             with open(self.path, "rb") as stream:
-                finished = False
-                for record in StreamReader(stream, emit_chunks=True, validate_crcs=False).records:
-                    if isinstance(record, Footer):
-                        finished = True
-                    elif isinstance(record, DataEnd):
-                        continue
-                    else:
-                        yield from self._record(record)
-                if not finished:
-                    raise EndOfFile()
+                reader = SeekingReader(stream)  # checks the magic
+                summary = _summary(reader)
+                if summary is not None and summary.chunk_indexes:
+                    yield from self._indexed(stream, reader, summary)
+                else:
+                    stream.seek(0)
+                    yield from self._sequential(stream)
         except InvalidMagic:
             raise self._fail("not an MCAP file") from None
         except (EndOfFile, struct.error):
             raise TruncatedDatasetError(f"{self.path}: truncated; run tdrp recover") from None
-        except McapError as exc:
-            raise self._fail(f"malformed MCAP ({exc})") from None
-        except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        except (McapError, ValueError, IndexError, UnicodeDecodeError) as exc:
             raise self._fail(f"malformed MCAP ({exc})") from None
         if self.meta is None:
             raise self._fail(f"not a tdrp dataset (no {METADATA_NAME} metadata)")
 
-    def _record(self, record) -> Iterator[np.ndarray | EpisodeSummary]:
+    def _indexed(self, stream, reader: SeekingReader, summary: Summary) -> Iterator[np.ndarray | EpisodeSummary]:
+        """A finished file: metadata, schemas and channels from the summary, then each chunk by
+        its index (the per-chunk message indexes are never parsed)."""
+        for record in reader.iter_metadata():
+            self._record_plain(record)
+        for schema in summary.schemas.values():
+            self._add_schema(schema)
+        for channel in summary.channels.values():
+            self._add_channel(channel)
+        for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
+            stream.seek(index.chunk_start_offset + RECORD_PREFIX)
+            yield from self._chunk(_decompress(Chunk.read(ReadDataStream(stream)), self.path))
+
+    def _sequential(self, stream) -> Iterator[np.ndarray | EpisodeSummary]:
+        """Any file, record by record; one without its footer is truncated."""
+        for record in StreamReader(stream, emit_chunks=True).records:
+            if isinstance(record, Footer):
+                return
+            yield from self._record(record)
+        raise EndOfFile()
+
+    def _record_plain(self, record) -> None:
         if isinstance(record, Metadata) and record.name == METADATA_NAME:
             self._set_meta(record.metadata)
         elif isinstance(record, Schema):
             self._add_schema(record)
         elif isinstance(record, Channel):
             self._add_channel(record)
-        elif isinstance(record, Chunk):
+
+    def _record(self, record) -> Iterator[np.ndarray | EpisodeSummary]:
+        self._record_plain(record)
+        if isinstance(record, Chunk):
             yield from self._chunk(_decompress(record, self.path))
         elif isinstance(record, Message):
             yield from self._message(record.channel_id, record.data)
@@ -292,8 +334,10 @@ class ShardDecoder:
             raise self._fail(f"undecodable step message ({exc})") from None
         layout = self.layout
         if len(msg.obs) != layout.obs_dim or len(msg.action) != layout.action_dim:
-            raise self._fail(f"step with {len(msg.obs)} obs / {len(msg.action)} action values, "
-                             f"metadata says {layout.obs_dim} / {layout.action_dim}")
+            raise self._fail(
+                f"step with {len(msg.obs)} obs / {len(msg.action)} action values, "
+                f"metadata says {layout.obs_dim} / {layout.action_dim}"
+            )
         rec = layout.empty(1)
         rec["episode"], rec["t"], rec["reward"] = msg.episode, msg.t, msg.reward
         rec["obs"], rec["action"] = np.asarray(msg.obs), np.asarray(msg.action)
@@ -308,9 +352,12 @@ class ShardDecoder:
             raise self._fail(f"undecodable episode message ({exc})") from None
         final = np.asarray(msg.final_obs, dtype=np.float32)
         if final.shape != (self.layout.obs_dim,):
-            raise self._fail(f"episode {msg.episode}: final_obs has {final.size} values, expected {self.layout.obs_dim}")
-        return EpisodeSummary(msg.episode, msg.length, msg.episode_return, msg.success,
-                              msg.terminated, msg.truncated, msg.seed, final)
+            raise self._fail(
+                f"episode {msg.episode}: final_obs has {final.size} values, expected {self.layout.obs_dim}"
+            )
+        return EpisodeSummary(
+            msg.episode, msg.length, msg.episode_return, msg.success, msg.terminated, msg.truncated, msg.seed, final
+        )
 
 
 def iter_shard_episodes(path: Path) -> Iterator[tuple[DatasetMeta, Episode]]:
@@ -328,21 +375,32 @@ def iter_shard_episodes(path: Path) -> Iterator[tuple[DatasetMeta, Episode]]:
 
 def _ordered_steps(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> np.ndarray:
     """The steps that precede an episode summary, checked to be exactly that episode, by t."""
-    if (len(steps) == summary.length and (steps["episode"] == summary.episode).all()
-            and (steps["t"] == np.arange(len(steps))).all()):
+    if (
+        len(steps) == summary.length
+        and (steps["episode"] == summary.episode).all()
+        and (steps["t"] == np.arange(len(steps))).all()
+    ):
         return steps
     mine = steps[steps["episode"] == summary.episode]
     if len(mine) != summary.length or len(mine) != len(steps):
-        raise DatasetError(f"{path}: episode {summary.episode} says {summary.length} steps, "
-                           f"{len(mine)} of its steps precede it among {len(steps)}")
+        raise DatasetError(
+            f"{path}: episode {summary.episode} says {summary.length} steps, "
+            f"{len(mine)} of its steps precede it among {len(steps)}"
+        )
     return mine[np.argsort(mine["t"], kind="stable")]
 
 
 def _episode(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> Episode:
     steps = _ordered_steps(path, summary, steps)
-    return Episode(summary, np.ascontiguousarray(steps["obs"]), np.ascontiguousarray(steps["action"]),
-                   steps["reward"].copy(), steps["terminated"].astype(bool), steps["truncated"].astype(bool),
-                   steps["success"].astype(bool))
+    return Episode(
+        summary,
+        np.ascontiguousarray(steps["obs"]),
+        np.ascontiguousarray(steps["action"]),
+        steps["reward"].copy(),
+        steps["terminated"].astype(bool),
+        steps["truncated"].astype(bool),
+        steps["success"].astype(bool),
+    )
 
 
 def iter_episodes(paths: Sequence[str | Path]) -> Iterator[Episode]:
@@ -352,12 +410,47 @@ def iter_episodes(paths: Sequence[str | Path]) -> Iterator[Episode]:
             yield episode
 
 
-def _check_compatible(metas: list[DatasetMeta], shards: list[Path]) -> None:
-    first = metas[0]
-    for meta, path in zip(metas[1:], shards[1:]):
-        if (meta.obs_dim, meta.action_dim) != (first.obs_dim, first.action_dim):
-            raise DatasetError(f"{path}: obs/action dims {meta.obs_dim}/{meta.action_dim} differ from "
-                               f"{shards[0]} ({first.obs_dim}/{first.action_dim})")
+def _check_compatible(first: DatasetMeta, first_path: Path, meta: DatasetMeta, path: Path) -> None:
+    """Shards of one dataset must share their obs and action dims."""
+    if (meta.obs_dim, meta.action_dim) != (first.obs_dim, first.action_dim):
+        raise DatasetError(
+            f"{path}: obs/action dims {meta.obs_dim}/{meta.action_dim} differ from "
+            f"{first_path} ({first.obs_dim}/{first.action_dim})"
+        )
+
+
+_COLUMNS = (
+    ("obs", "obs", np.float32),
+    ("actions", "action", np.float32),
+    ("rewards", "reward", np.float32),
+    ("terminated", "terminated", bool),
+    ("truncated", "truncated", bool),
+    ("success", "success", bool),
+)
+
+
+class _Columns:
+    """Step fields copied straight from the chunks into preallocated arrays: exact size when the
+    shards' statistics give the step count, doubling otherwise."""
+
+    def __init__(self, layout: StepLayout, capacity: int):
+        self.n = 0
+        self.arrays = {name: np.empty((capacity, *layout.dtype[field].shape), kind) for name, field, kind in _COLUMNS}
+
+    def add(self, steps: np.ndarray) -> None:
+        end = self.n + len(steps)
+        capacity = len(self.arrays["rewards"])
+        if end > capacity:
+            for name, array in self.arrays.items():
+                grown = np.empty((max(end, 2 * capacity), *array.shape[1:]), array.dtype)
+                grown[: self.n] = array[: self.n]
+                self.arrays[name] = grown
+        for name, field, _ in _COLUMNS:
+            self.arrays[name][self.n : end] = steps[field]
+        self.n = end
+
+    def result(self) -> dict[str, np.ndarray]:
+        return {name: array[: self.n] for name, array in self.arrays.items()}
 
 
 def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
@@ -365,7 +458,9 @@ def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
     if isinstance(paths, (str, Path)):
         paths = [paths]
     shards = resolve_paths(paths)
-    step_parts: list[np.ndarray] = []
+    counts = [step_count(path) for path in shards]
+    capacity = sum(counts) if all(c is not None for c in counts) else 4096
+    columns: _Columns | None = None
     summaries: list[EpisodeSummary] = []
     metas: list[DatasetMeta] = []
     for path in shards:
@@ -375,32 +470,30 @@ def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
             if isinstance(item, EpisodeSummary):
                 steps = np.concatenate(pending) if len(pending) != 1 else pending[0]
                 pending = []
-                step_parts.append(_ordered_steps(path, item, steps))
+                if columns is None:
+                    columns = _Columns(decoder.layout, capacity)
+                columns.add(_ordered_steps(path, item, steps))
                 summaries.append(item)
             else:
                 pending.append(item)
         metas.append(decoder.meta)
-    _check_compatible(metas, shards)
+        _check_compatible(metas[0], shards[0], decoder.meta, path)
     meta = metas[0]
-    layout = StepLayout(meta.obs_dim, meta.action_dim)
-    steps = np.concatenate(step_parts) if step_parts else layout.empty(0)
+    if columns is None:
+        columns = _Columns(StepLayout(meta.obs_dim, meta.action_dim), 0)
     lengths = np.array([s.length for s in summaries], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths
     return Dataset(
-        obs=np.ascontiguousarray(steps["obs"]),
-        actions=np.ascontiguousarray(steps["action"]),
-        rewards=np.ascontiguousarray(steps["reward"]),
-        terminated=steps["terminated"].astype(bool),
-        truncated=steps["truncated"].astype(bool),
-        success=steps["success"].astype(bool),
+        **columns.result(),
         episode_starts=starts,
         episode_lengths=lengths,
         episode_ids=np.array([s.episode for s in summaries], dtype=np.uint64),
         episode_seeds=np.array([s.seed for s in summaries], dtype=np.uint64),
         episode_success=np.array([s.success for s in summaries], dtype=bool),
         episode_returns=np.array([s.episode_return for s in summaries], dtype=np.float64),
-        final_obs=(np.stack([s.final_obs for s in summaries]) if summaries
-                   else np.zeros((0, meta.obs_dim), np.float32)),
+        final_obs=(
+            np.stack([s.final_obs for s in summaries]) if summaries else np.zeros((0, meta.obs_dim), np.float32)
+        ),
         shards=tuple(shards),
         metas=tuple(metas),
     )

@@ -2,13 +2,14 @@
 
 Keeps every chunk that is complete and passes its CRC, and of those every episode whose
 `/tdrp/episode` message arrived; the steps of an episode that never ended are dropped.
+Messages are copied byte for byte, log times included.
 """
 
 from __future__ import annotations
 
 import os
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
@@ -31,6 +32,43 @@ class RecoverReport:
     output: Path
 
 
+@dataclass
+class _Salvage:
+    """What survives of a damaged shard, in file order."""
+
+    header: Header | None = None
+    metadata: list[Metadata] = field(default_factory=list)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    episodes: list[tuple[list[Message], Message]] = field(default_factory=list)  # (steps, summary)
+    open_episodes: dict[int, list[Message]] = field(default_factory=dict)
+    complete_file: bool = False
+
+    def add(self, record) -> None:
+        if isinstance(record, Header):
+            self.header = record
+        elif isinstance(record, Metadata):
+            self.metadata.append(record)
+        elif isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif isinstance(record, Channel):
+            self.channels.setdefault(record.id, record)
+        elif isinstance(record, Footer):
+            self.complete_file = True
+        elif isinstance(record, Message) and record.channel_id in self.channels:
+            self._message(record)
+
+    def _message(self, message: Message) -> None:
+        step_cls, episode_cls = message_classes()
+        topic = self.channels[message.channel_id].topic
+        if topic == STEP_TOPIC:
+            step = step_cls.FromString(message.data)
+            self.open_episodes.setdefault(step.episode, []).append(message)
+        elif topic == EPISODE_TOPIC:
+            summary = episode_cls.FromString(message.data)
+            self.episodes.append((self.open_episodes.pop(summary.episode, []), message))
+
+
 def _records(path: Path):
     """Records of `path` in order, chunks expanded, until the first damaged or missing byte."""
     with open(path, "rb") as stream:
@@ -44,7 +82,7 @@ def _records(path: Path):
             return
 
 
-def recover(broken: Path, fixed: Path, force: bool = False) -> RecoverReport:
+def _check_paths(broken: Path, fixed: Path, force: bool) -> None:
     if not broken.is_file():
         raise DatasetError(f"{broken}: no such file")
     if broken.stat().st_size == 0:
@@ -53,62 +91,46 @@ def recover(broken: Path, fixed: Path, force: bool = False) -> RecoverReport:
         raise OptionError(f"{fixed}: the output must differ from the input (the input is never modified)")
     if fixed.exists() and not force:
         raise OptionError(f"{fixed}: already exists; pass --force to overwrite it")
-    step_cls = message_classes()[0]
-    header: Header | None = None
-    metadata: list[Metadata] = []
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    pending: dict[int, list[Message]] = {}  # episode id -> its step messages so far
-    complete: list[tuple[list[Message], Message]] = []
-    was_complete = False
-    episode_cls = message_classes()[1]
-    for record in _records(broken):
-        if isinstance(record, Header):
-            header = record
-        elif isinstance(record, Metadata):
-            metadata.append(record)
-        elif isinstance(record, Schema):
-            schemas.setdefault(record.id, record)
-        elif isinstance(record, Channel):
-            channels.setdefault(record.id, record)
-        elif isinstance(record, Footer):
-            was_complete = True
-        elif isinstance(record, Message) and record.channel_id in channels:
-            topic = channels[record.channel_id].topic
-            if topic == STEP_TOPIC:
-                step = step_cls()
-                step.ParseFromString(record.data)
-                pending.setdefault(step.episode, []).append(record)
-            elif topic == EPISODE_TOPIC:
-                summary = episode_cls()
-                summary.ParseFromString(record.data)
-                complete.append((pending.pop(summary.episode, []), record))
-    if header is None:
-        raise DatasetError(f"{broken}: not an MCAP file")
-    if not any(m.name == METADATA_NAME for m in metadata):
-        raise DatasetError(f"{broken}: not a tdrp dataset (no {METADATA_NAME} metadata survives)")
+
+
+def _write(salvage: _Salvage, fixed: Path) -> None:
     tmp = active_path(fixed)
     with open(tmp, "wb") as stream:
         writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        writer.start(profile=header.profile, library=header.library)
-        for record in metadata:
+        writer.start(profile=salvage.header.profile, library=salvage.header.library)
+        for record in salvage.metadata:
             writer.add_metadata(record.name, record.metadata)
-        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()}
-        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
-                       for cid, c in channels.items()}
-        for steps, summary in complete:
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in salvage.schemas.items()}
+        channel_ids = {
+            cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+            for cid, c in salvage.channels.items()
+        }
+        for steps, summary in salvage.episodes:
             for msg in [*steps, summary]:
                 writer.add_message(channel_ids[msg.channel_id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-            writer.flush()
+            writer.flush()  # one chunk per episode, as the recorder writes them
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
     os.replace(tmp, fixed)
+
+
+def recover(broken: Path, fixed: Path, force: bool = False) -> RecoverReport:
+    """Write every complete episode of `broken` to `fixed`; `broken` is only read."""
+    _check_paths(broken, fixed, force)
+    salvage = _Salvage()
+    for record in _records(broken):
+        salvage.add(record)
+    if salvage.header is None:
+        raise DatasetError(f"{broken}: not an MCAP file")
+    if not any(m.name == METADATA_NAME for m in salvage.metadata):
+        raise DatasetError(f"{broken}: not a tdrp dataset (no {METADATA_NAME} metadata survives)")
+    _write(salvage, fixed)
     return RecoverReport(
-        kept_episodes=len(complete),
-        kept_steps=sum(len(s) for s, _ in complete),
-        dropped_episodes=len(pending),
-        dropped_steps=sum(len(s) for s in pending.values()),
-        was_complete=was_complete,
+        kept_episodes=len(salvage.episodes),
+        kept_steps=sum(len(steps) for steps, _ in salvage.episodes),
+        dropped_episodes=len(salvage.open_episodes),
+        dropped_steps=sum(len(steps) for steps in salvage.open_episodes.values()),
+        was_complete=salvage.complete_file,
         output=fixed,
     )

@@ -19,8 +19,14 @@ METADATA_NAME = "tdrp.dataset"
 STEP_TOPIC, EPISODE_TOPIC = "/tdrp/step", "/tdrp/episode"
 STEP_TYPE, EPISODE_TYPE = "tdrp.Step", "tdrp.Episode"
 # MCAP Message record header inside a chunk: opcode, record length, channel, sequence, times.
-RECORD_HEADER = [("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                 ("log_time", "<u8"), ("publish_time", "<u8")]
+RECORD_HEADER = [
+    ("opcode", "u1"),
+    ("length", "<u8"),
+    ("channel", "<u2"),
+    ("sequence", "<u4"),
+    ("log_time", "<u8"),
+    ("publish_time", "<u8"),
+]
 RECORD_PREFIX = 9  # opcode + record length
 
 F = descriptor_pb2.FieldDescriptorProto
@@ -120,7 +126,7 @@ class StepLayout:
         template = np.zeros(offset, np.uint8)
         constant = []
         for start, prefix in consts:
-            template[start:start + len(prefix)] = np.frombuffer(prefix, np.uint8)
+            template[start : start + len(prefix)] = np.frombuffer(prefix, np.uint8)
             constant.extend(range(start, start + len(prefix)))
         object.__setattr__(self, "dtype", dtype)
         object.__setattr__(self, "template", template)
@@ -141,8 +147,9 @@ class StepLayout:
         names = [n for n, _ in RECORD_HEADER] + ["step"]
         formats = [f for _, f in RECORD_HEADER] + [self.dtype]
         offsets = [header.fields[n][1] for n, _ in RECORD_HEADER] + [header.itemsize]
-        return np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                         "itemsize": header.itemsize + self.size})
+        return np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": header.itemsize + self.size}
+        )
 
 
 @dataclass(frozen=True)
@@ -173,9 +180,17 @@ class DatasetMeta:
     @classmethod
     def from_record(cls, data: dict[str, str]) -> DatasetMeta:
         """Parse a metadata record; raises KeyError/ValueError on a malformed one."""
-        kinds = {"obs_dim": int, "action_dim": int, "seed": int, "shard": int, "shards": int,
-                 "format_version": int, "control_dt": float, "obs_names": json.loads,
-                 "action_names": json.loads}
+        kinds = {
+            "obs_dim": int,
+            "action_dim": int,
+            "seed": int,
+            "shard": int,
+            "shards": int,
+            "format_version": int,
+            "control_dt": float,
+            "obs_names": json.loads,
+            "action_names": json.loads,
+        }
         values = {}
         for name in cls.__dataclass_fields__:
             if name in data:

@@ -80,7 +80,7 @@ class TrajectoryWriter:
         self._next_time = 0
         self.episodes = 0
         self.steps = 0
-        self._stream = open(active_path(self.path), "wb")
+        self._stream = open(active_path(self.path), "wb")  # noqa: SIM115 (closed by close/abandon)
         self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"tdrp-cli/{__version__}")
         self._writer.add_metadata(METADATA_NAME, meta.to_record())
@@ -111,7 +111,7 @@ class TrajectoryWriter:
         channel, dt = self._step_channel, self._dt_ns
         for t in range(ep.length):
             stamp = start + t * dt
-            add(channel, stamp, raw[t * size:(t + 1) * size], stamp, sequence=self.steps + t)
+            add(channel, stamp, raw[t * size : (t + 1) * size], stamp, sequence=self.steps + t)
         end = start + ep.length * dt
         summary = self._episode_cls(
             episode=ep.episode,

@@ -70,9 +70,7 @@ class MazeLayout:
             return cls.parse(name, text)
         path = Path(name)
         if not path.is_file():
-            raise EnvSpecError(
-                f"unknown maze {name!r}: expected {', '.join(BUILTIN_LAYOUTS)} or a layout file"
-            )
+            raise EnvSpecError(f"unknown maze {name!r}: expected {', '.join(BUILTIN_LAYOUTS)} or a layout file")
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:

@@ -10,6 +10,7 @@ import logging
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from types import ModuleType
 from typing import Any
 
 import gymnasium as gym
@@ -20,7 +21,6 @@ from tdrp_cli.envs.spec import EnvSpec, parse_literal
 from tdrp_cli.errors import EnvSpecError
 
 ROBOSUITE_LOGGER = "robosuite_logs"  # the name robosuite.utils.log_utils.DefaultLogger uses
-OWN_OPTIONS = ("terminate_on_success",)
 RESERVED_OPTIONS = {"horizon": "set max_steps instead", "ignore_done": "episodes must end at max_steps"}
 DEFAULTS: dict[str, Any] = {
     "robots": "Panda",
@@ -53,7 +53,7 @@ def _quiet_robosuite_import() -> Iterator[None]:
         logger.setLevel(logging.ERROR)
 
 
-def _robosuite():
+def _robosuite() -> ModuleType:
     with _quiet_robosuite_import():
         import robosuite
         import robosuite.wrappers  # noqa: F401  (GymWrapper)
@@ -73,7 +73,7 @@ class RobosuiteAdapter(gym.Wrapper):
     a time-out, not a terminal state, so it becomes `truncated`.
     """
 
-    def __init__(self, env: gym.Env, terminate_on_success: bool = True):
+    def __init__(self, env: gym.Env, terminate_on_success: bool = True) -> None:
         super().__init__(env)
         self.robosuite_env = env.env
         self.terminate_on_success = terminate_on_success
@@ -111,12 +111,10 @@ def _reseed_in_place(rng: np.random.Generator, seed: int) -> None:
     rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
 
 
-def _flat_obs_names(robosuite_env, keys: list[str]) -> list[str]:
+def _flat_obs_names(robosuite_env: Any, keys: list[str]) -> list[str]:
     """`key[i]` per flat dim, in the order `GymWrapper._flatten_obs` concatenates."""
     observations = robosuite_env.observation_spec()
-    return [
-        f"{key}[{i}]" for key in keys if key in observations for i in range(np.asarray(observations[key]).size)
-    ]
+    return [f"{key}[{i}]" for key in keys if key in observations for i in range(np.asarray(observations[key]).size)]
 
 
 def _make_kwargs(spec: EnvSpec, horizon: int) -> tuple[dict[str, Any], bool]:

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from tdrp_cli.errors import EnvSpecError
@@ -42,7 +44,7 @@ def _rotation_vector(rot: np.ndarray) -> np.ndarray:
 class _Arm:
     """Turns world-frame pose targets into OSC_POSE delta actions for robot 0's right arm."""
 
-    def __init__(self, raw_env):
+    def __init__(self, raw_env: Any) -> None:
         robot = raw_env.robots[0]
         controller = robot.part_controllers["right"]
         if type(controller).__name__ != "OperationalSpaceController" or controller.input_type != "delta":
@@ -90,7 +92,7 @@ class ScriptedExpert:
     name = "expert"
     noise_std = 0.1
 
-    def __init__(self, env):
+    def __init__(self, env: gym.Env) -> None:
         self.raw = env.get_wrapper_attr("robosuite_env")
         self.rng = np.random.default_rng()
         self._plan: list[Waypoint] = []
@@ -156,14 +158,14 @@ class LiftExpert(ScriptedExpert):
         lift_to = self._cube() + np.array([0.0, 0.0, 0.25])
         return [
             Waypoint(lambda: self._cube() + [0.0, 0.0, 0.10], OPEN, tol=0.02, max_steps=60),
-            Waypoint(lambda: self._cube() + [0.0, 0.0, 0.0], OPEN, tol=0.01, max_steps=60),
-            Waypoint(lambda: self._cube(), CLOSED, tol=np.inf, min_steps=15),
+            Waypoint(self._cube, OPEN, tol=0.01, max_steps=60),
+            Waypoint(self._cube, CLOSED, tol=np.inf, rot_tol=np.inf, min_steps=15),
             Waypoint(lambda: lift_to, CLOSED, max_steps=10**9),
         ]
 
 
 class DoorExpert(ScriptedExpert):
-    """Above the handle, down around it, close, turn the handle down (unlatch), pull the door.
+    """In front of the handle, in around it, close, turn the handle down (unlatch), pull.
 
     Once grasped, targets lead the grasped point along the circle the handle (then the door)
     turns on, and the hand turns with the handle, so the arm follows the mechanism.
@@ -197,18 +199,20 @@ class DoorExpert(ScriptedExpert):
         fingers = np.array([0.0, 0.0, 1.0])
         return np.column_stack([fingers, np.cross(point, fingers), point])
 
-    def _grasp(self) -> None:
-        """Remember the grasp in the latch body's frame, to follow the handle from then on."""
-        pos, mat = self._body(self.raw.door.latch_body)
-        self._grasp_local = mat.T @ (self.arm.pos - pos)
-        self._hand_local = mat.T @ self.arm.mat
+    def _grasp(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grasp (hand position, orientation) in the latch body's frame, taken the first
+        time it is asked for (once the gripper has closed), to follow the handle from then on."""
+        if self._grasp_local is None:
+            pos, mat = self._body(self.raw.door.latch_body)
+            self._grasp_local = (mat.T @ (self.arm.pos - pos), mat.T @ self.arm.mat)
+        return self._grasp_local
 
     def _grasped_point(self) -> np.ndarray:
         pos, mat = self._body(self.raw.door.latch_body)
-        return pos + mat @ self._grasp_local
+        return pos + mat @ self._grasp()[0]
 
     def _hand(self) -> np.ndarray:
-        return self._body(self.raw.door.latch_body)[1] @ self._hand_local
+        return self._body(self.raw.door.latch_body)[1] @ self._grasp()[1]
 
     def _tangent(self, joint: str) -> np.ndarray:
         """Unit direction the grasped point moves in when `joint` opens further."""
@@ -220,40 +224,41 @@ class DoorExpert(ScriptedExpert):
         return self._grasped_point() + self.lead * self._tangent(self.raw.door.joints[1])
 
     def _pull_target(self) -> np.ndarray:
-        hinge, latch = self.raw.door.joints
-        return self._grasped_point() + self.lead * self._tangent(hinge) + 0.01 * self._tangent(latch)
+        """Along the door's swing, and a little further down on the handle (if it has a latch)
+        so the latch cannot catch again."""
+        hinge, *latch = self.raw.door.joints
+        target = self._grasped_point() + self.lead * self._tangent(hinge)
+        return target + 0.01 * self._tangent(latch[0]) if latch else target
 
     def _handle_turned(self) -> bool:
         return self._joint(self.raw.door.joints[1])[2] > self.unlatched
 
-    def _grasped(self) -> bool:
-        if self._steps >= 15:
-            self._grasp()
-            return True
-        return False
-
     def waypoints(self) -> list[Waypoint]:
+        self._grasp_local: tuple[np.ndarray, np.ndarray] | None = None
         front = -0.10 * self.orientation[:, 2]
         start = self.arm.pos
         # Yaw the down-pointing hand half a turn first (in two steps, so OSC turns it the way
         # meant): the wrist then has room to roll both into the side grasp and with the handle.
         quarter, half = _rot_z(np.pi / 2) @ DOWN, _rot_z(np.pi) @ DOWN
+        turn = Waypoint(self._turn_target, CLOSED, mat=self._hand, until=self._handle_turned, max_steps=80)
         return [
             Waypoint(lambda: start, OPEN, tol=0.05, mat=lambda: quarter, max_steps=40),
             Waypoint(lambda: start, OPEN, tol=0.05, mat=lambda: half, max_steps=40),
             Waypoint(lambda: self._handle() + front, OPEN, tol=0.02, rot_tol=0.1, max_steps=80),
             Waypoint(self._handle, OPEN, tol=0.01, rot_tol=0.1, max_steps=60),
-            Waypoint(self._handle, CLOSED, until=self._grasped),
-            Waypoint(self._turn_target, CLOSED, mat=self._hand, until=self._handle_turned, max_steps=80),
+            Waypoint(self._handle, CLOSED, tol=np.inf, rot_tol=np.inf, min_steps=15),
+            *([turn] if self.raw.use_latch else []),
             Waypoint(self._pull_target, CLOSED, mat=self._hand, gain=self.pull_gain, max_steps=10**9),
         ]
 
 
-def make_robosuite_expert(env) -> ScriptedExpert:
+def make_robosuite_expert(env: gym.Env) -> ScriptedExpert:
     """The scripted expert of a robosuite env; only Lift and Door have one."""
     raw = env.get_wrapper_attr("robosuite_env")
     task = type(raw).__name__
     experts = {"Lift": LiftExpert, "Door": DoorExpert}
     if task not in experts:
         raise EnvSpecError(f"no scripted expert for robosuite:{task}; experts exist for Lift and Door")
+    if env.action_space.shape != (ARM_DIMS + 1,):
+        raise EnvSpecError(f"robosuite experts drive one arm and gripper (7 action dims), not {env.action_space.shape}")
     return experts[task](env)
