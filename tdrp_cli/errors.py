@@ -25,3 +25,7 @@ class TruncatedDatasetError(DatasetError):
 
 class PolicyError(TdrpError):
     """A policy that cannot be loaded or does not fit the environment."""
+
+
+class ModelFileError(TdrpError):
+    """An encoder, goals or reward-model file that cannot be read or is of another kind."""

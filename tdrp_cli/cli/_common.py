@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
-from tdrp_cli.errors import TdrpError
+from tdrp_cli.errors import OptionError, TdrpError
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -65,6 +65,17 @@ class TdrpGroup(TyperGroup):
         except typer.Abort:
             fail("interrupted", INTERRUPTED)
         sys.exit(result if isinstance(result, int) else 0)
+
+
+def parse_sizes(text: str, option: str) -> tuple[int, ...]:
+    """`256,256` -> (256, 256); anything else is a bad option."""
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise OptionError(f"{option} {text!r}: expected comma-separated integers like 256,256") from None
+    if not sizes or min(sizes) < 1:
+        raise OptionError(f"{option} {text!r}: sizes must be >= 1")
+    return sizes
 
 
 def print_json(data: dict[str, Any]) -> None:

@@ -1,0 +1,1 @@
+"""phi: the encoder whose Euclidean distance should count transitions between states."""

@@ -1,0 +1,225 @@
+"""Fit phi on logged trajectories with the paper's loss (single process, or DDP under torchrun)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from tdrp_cli.data.reader import Dataset
+from tdrp_cli.encoder.distributed import rank_and_world
+from tdrp_cli.encoder.loss import WindowPlan, banded_loss, plan_windows
+from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.errors import DatasetError, OptionError
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Training options of `tdrp fit-encoder`; every field is a command-line option."""
+
+    step: int = 50
+    dim: int = 32
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "silu"
+    epochs: int = 20
+    batch: int = 4096  # anchors per gradient step
+    lr: float = 1e-3
+    val_frac: float = 0.1
+    seed: int = 0
+    only_success: bool = False
+
+    def __post_init__(self) -> None:
+        checks = [(self.step >= 1, "--step must be >= 1"), (self.dim >= 1, "--dim must be >= 1"),
+                  (all(h >= 1 for h in self.hidden), "--hidden sizes must be >= 1"),
+                  (self.epochs >= 1, "--epochs must be >= 1"), (self.batch >= 1, "--batch must be >= 1"),
+                  (self.lr > 0, "--lr must be > 0"), (0 <= self.val_frac < 1, "--val-frac must be in [0, 1)")]
+        for ok, message in checks:
+            if not ok:
+                raise OptionError(message)
+
+    def anchors_per_window(self, max_states: int) -> int:
+        """Anchors per window: the window encodes anchors + 2*step states once, so more anchors
+        per window waste fewer encodings, but no more than the longest episode can use."""
+        return int(max(1, min(4 * self.step, 512, max_states - 1, self.batch)))
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "hidden": list(self.hidden)}
+
+
+@dataclass(frozen=True)
+class EpisodeStates:
+    """s_0..s_T of every episode, concatenated (each episode's steps, then its final obs)."""
+
+    states: np.ndarray  # (sum(T+1), obs_dim)
+    starts: np.ndarray  # (E,)
+    sizes: np.ndarray  # (E,) T+1 states each
+    source: np.ndarray  # (E,) episode index in the dataset
+
+    @classmethod
+    def from_dataset(cls, data: Dataset, episodes: np.ndarray) -> EpisodeStates:
+        sizes = data.episode_lengths[episodes] + 1
+        states = np.empty((int(sizes.sum()), data.obs.shape[1]), np.float32)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        for at, e in zip(starts.tolist(), episodes.tolist(), strict=True):
+            n = int(data.episode_lengths[e])
+            states[at : at + n] = data.obs[data.episode_slice(e)]
+            states[at + n] = data.final_obs[e]
+        return cls(states, starts, sizes.astype(np.int64), episodes)
+
+    def __len__(self) -> int:
+        return len(self.sizes)
+
+    def episode(self, i: int) -> np.ndarray:
+        return self.states[self.starts[i] : self.starts[i] + self.sizes[i]]
+
+
+def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Training and held-out episode indices (whole episodes are held out, never single steps)."""
+    episodes = np.flatnonzero(data.episode_success) if config.only_success else np.arange(data.num_episodes)
+    if config.only_success and len(episodes) == 0:
+        raise DatasetError("--only-success: the dataset holds no successful episode")
+    episodes = episodes[data.episode_lengths[episodes] >= 1]
+    rng = np.random.default_rng(config.seed)
+    order = rng.permutation(episodes)
+    held = int(round(config.val_frac * len(order)))
+    if held >= len(order):
+        held = len(order) - 1
+    if len(order) - held < 1:
+        raise DatasetError("no episode left to train on")
+    return np.sort(order[held:]), np.sort(order[:held])
+
+
+@dataclass
+class EpochReport:
+    epoch: int
+    epochs: int
+    train_loss: float
+    val_loss: float | None
+    seconds: float
+
+
+class Trainer:
+    """One encoder, its optimiser and its data; `run` does the epochs."""
+
+    def __init__(self, config: FitConfig, train: EpisodeStates, val: EpisodeStates | None):
+        self.config = config
+        self.train, self.val = train, val
+        self.rank, self.world = rank_and_world()
+        torch.manual_seed(config.seed)
+        self.encoder = Encoder(EncoderConfig(train.states.shape[1], config.dim, config.hidden, config.activation))
+        self.encoder.set_normaliser(*self._moments(train.states))
+        self.model: torch.nn.Module = self.encoder
+        if self.world > 1:  # DDP broadcasts rank 0's initial weights and averages gradients
+            self.model = torch.nn.parallel.DistributedDataParallel(self.encoder)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.anchors = config.anchors_per_window(self._all_max(int(train.sizes.max())))
+        self.width = self.anchors + 2 * config.step
+        self.windows_per_batch = max(1, config.batch // self.anchors)
+        self.states = torch.from_numpy(train.states)
+        self.rng = np.random.default_rng([config.seed, self.rank])
+
+    def _moments(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std of the training states over every rank's episodes."""
+        total = torch.tensor(np.stack([states.sum(0, dtype=np.float64), np.square(states, dtype=np.float64).sum(0)]))
+        count = torch.tensor([float(len(states))], dtype=torch.float64)
+        if self.world > 1:
+            dist.all_reduce(total)
+            dist.all_reduce(count)
+        mean = (total[0] / count).numpy()
+        var = np.maximum((total[1] / count).numpy() - mean**2, 0.0)
+        return mean, np.sqrt(var)
+
+    def _all_max(self, value: int) -> int:
+        if self.world == 1:
+            return value
+        tensor = torch.tensor([value])
+        dist.all_reduce(tensor, op=dist.ReduceOp.MAX)
+        return int(tensor)
+
+    def _same_length(self, plan: WindowPlan) -> WindowPlan:
+        """Every rank must take the same number of gradient steps: trim to the shortest plan."""
+        if self.world == 1:
+            return plan
+        count = torch.tensor([len(plan)])
+        dist.all_reduce(count, op=dist.ReduceOp.MIN)
+        return plan.take(np.arange(int(count)))
+
+    def _loss(self, states: torch.Tensor, plan: WindowPlan) -> tuple[torch.Tensor, torch.Tensor]:
+        index, valid = plan.index(self.width)
+        x = states[torch.from_numpy(index)]
+        z = self.model(x.reshape(-1, x.shape[-1])).reshape(len(plan), self.width, -1)
+        return banded_loss(z, torch.from_numpy(valid), self.anchors, self.config.step)
+
+    def train_epoch(self) -> float:
+        self.model.train()
+        plan = plan_windows(self.train.starts, self.train.sizes, self.anchors, self.rng)
+        plan = self._same_length(plan.take(self.rng.permutation(len(plan))))
+        total, count = 0.0, 0
+        for first in range(0, len(plan), self.windows_per_batch):
+            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
+            loss_sum, anchors = self._loss(self.states, batch)
+            if int(anchors) == 0:
+                continue
+            loss = loss_sum / anchors
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            total, count = total + float(loss_sum.detach()), count + int(anchors)
+        if self.world > 1:  # report the loss over every rank's anchors
+            both = torch.tensor([total, float(count)], dtype=torch.float64)
+            dist.all_reduce(both)
+            total, count = float(both[0]), int(both[1])
+        return total / max(count, 1)
+
+    @torch.no_grad()
+    def val_loss(self) -> float | None:
+        if self.val is None or len(self.val) == 0:
+            return None
+        self.encoder.eval()
+        plan = plan_windows(self.val.starts, self.val.sizes, self.anchors)
+        states = torch.from_numpy(self.val.states)
+        total, count = 0.0, 0
+        for first in range(0, len(plan), self.windows_per_batch):
+            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
+            index, valid = batch.index(self.width)
+            z = self.encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1]))
+            loss_sum, anchors = banded_loss(z.reshape(len(batch), self.width, -1), torch.from_numpy(valid),
+                                            self.anchors, self.config.step)
+            total, count = total + float(loss_sum), count + int(anchors)
+        return total / max(count, 1)
+
+    def run(self, on_epoch: Callable[[EpochReport], None] | None = None) -> list[EpochReport]:
+        history = []
+        for epoch in range(1, self.config.epochs + 1):
+            started = time.perf_counter()
+            train_loss = self.train_epoch()
+            report = EpochReport(epoch, self.config.epochs, train_loss, self.val_loss(), time.perf_counter() - started)
+            history.append(report)
+            if on_epoch is not None:
+                on_epoch(report)
+        return history
+
+
+@dataclass
+class FitResult:
+    encoder: Encoder
+    history: list[EpochReport]
+    train_episodes: np.ndarray
+    val_episodes: np.ndarray
+
+
+def fit_encoder(data: Dataset, config: FitConfig, on_epoch: Callable[[EpochReport], None] | None = None) -> FitResult:
+    """Train phi on `data`. Under torchrun each rank trains on its share of the episodes."""
+    train_episodes, val_episodes = split_episodes(data, config)
+    rank, world = rank_and_world()
+    mine = train_episodes[rank::world]
+    if len(mine) == 0:
+        raise DatasetError(f"{len(train_episodes)} training episodes cannot be split across {world} ranks")
+    val = EpisodeStates.from_dataset(data, val_episodes) if len(val_episodes) else None
+    trainer = Trainer(config, EpisodeStates.from_dataset(data, mine), val)
+    history = trainer.run(on_epoch)
+    return FitResult(trainer.encoder, history, train_episodes, val_episodes)

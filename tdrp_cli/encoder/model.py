@@ -1,0 +1,77 @@
+"""The encoder network: observation normalisation (from the training data) then an MLP."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+ACTIVATIONS = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU, "tanh": nn.Tanh}
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """The shape of phi. `kind="identity"` is the raw-observation baseline (normalised obs)."""
+
+    obs_dim: int
+    dim: int = 32
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "silu"
+    kind: str = "mlp"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("mlp", "identity"):
+            raise ValueError(f"unknown encoder kind {self.kind!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {self.activation!r}; expected one of {', '.join(ACTIVATIONS)}")
+        if self.obs_dim < 1 or self.dim < 1 or any(h < 1 for h in self.hidden):
+            raise ValueError("obs_dim, dim and hidden sizes must be >= 1")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+    @property
+    def out_dim(self) -> int:
+        return self.obs_dim if self.kind == "identity" else self.dim
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "hidden": list(self.hidden)}
+
+
+class Encoder(nn.Module):
+    """phi(s) = MLP((s - mean) / std). The normaliser lives in buffers, so it is saved with it."""
+
+    def __init__(self, config: EncoderConfig):
+        super().__init__()
+        self.config = config
+        self.register_buffer("obs_mean", torch.zeros(config.obs_dim))
+        self.register_buffer("obs_std", torch.ones(config.obs_dim))
+        if config.kind == "identity":
+            self.net: nn.Module = nn.Identity()
+        else:
+            layers: list[nn.Module] = []
+            width = config.obs_dim
+            for hidden in config.hidden:
+                layers += [nn.Linear(width, hidden), ACTIVATIONS[config.activation]()]
+                width = hidden
+            layers.append(nn.Linear(width, config.dim))
+            self.net = nn.Sequential(*layers)
+
+    def set_normaliser(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Per-dimension mean and std of the training observations; constant dims keep std 1."""
+        std = np.where(std < 1e-6, 1.0, std)
+        self.obs_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.obs_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_mean) / self.obs_std
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.normalise(obs))
+
+    @torch.no_grad()
+    def encode(self, obs: np.ndarray, batch: int = 65536) -> np.ndarray:
+        """phi of a (N, obs_dim) array, in batches, as float32 numpy."""
+        self.eval()
+        out = [self(torch.as_tensor(obs[i : i + batch], dtype=torch.float32)).numpy() for i in range(0, len(obs), batch)]
+        return np.concatenate(out) if out else np.zeros((0, self.config.out_dim), np.float32)

@@ -1,0 +1,55 @@
+"""`fit-encoder` as one library call: load, fit, measure on the held-out episodes, save."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.encoder.distributed import is_main, rank_and_world
+from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
+from tdrp_cli.encoder.io import save_encoder
+from tdrp_cli.encoder.metrics import evaluate
+from tdrp_cli.errors import OptionError
+
+
+@dataclass(frozen=True)
+class FitOutcome:
+    path: Path
+    metrics: dict[str, float]
+
+
+def check_output(path: Path, force: bool) -> None:
+    if path.exists() and not force:
+        raise OptionError(f"{path}: already exists; pass --force to overwrite it")
+    if not path.parent.exists():
+        raise OptionError(f"{path.parent}: no such directory")
+
+
+def fit_and_save(data_paths: Sequence[Path], output: Path, config: FitConfig, force: bool = False,
+                 on_epoch: Callable[[EpochReport], None] | None = None) -> FitOutcome:
+    """Train on `data_paths` and write the encoder file (rank 0 only under torchrun)."""
+    check_output(output, force)
+    data = load_dataset(data_paths)
+    result = fit_encoder(data, config, on_epoch)
+    last = result.history[-1]
+    metrics: dict[str, float] = {"train_loss": last.train_loss, "epochs": len(result.history),
+                                 "seconds": sum(r.seconds for r in result.history), "ranks": rank_and_world()[1]}
+    if last.val_loss is not None:
+        metrics["val_loss"] = last.val_loss
+        held = evaluate(result.encoder, data.subset(result.val_episodes), seed=config.seed)
+        metrics.update({f"val_{k}": v for k, v in held.items() if k.endswith("spearman")})
+    if is_main():
+        summary = {
+            "paths": [str(p) for p in data.shards],
+            "env_spec": data.meta.env_spec,
+            "dataset_ids": sorted({m.dataset_id for m in data.metas}),
+            "obs_names": list(data.meta.obs_names),
+            "episodes": data.num_episodes,
+            "steps": data.num_steps,
+            "train_episodes": [int(e) for e in result.train_episodes],
+            "val_episodes": [int(e) for e in result.val_episodes],
+        }
+        save_encoder(output, result.encoder, "tdrp", config.to_dict(), summary, metrics)
+    return FitOutcome(output, metrics)

@@ -1,0 +1,72 @@
+"""Figures people would rather look at than numbers: embeddings, distance landscapes, curves."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tdrp_cli.envs.maze_truth import FreeSpaceGrid  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Landscape:
+    """One distance over a maze's free space, with its title figures."""
+
+    title: str
+    values: np.ndarray  # (M,) over grid.xy
+    spearman: float | None = None
+    descent: float | None = None
+
+
+def _raster(grid: FreeSpaceGrid, values: np.ndarray) -> np.ndarray:
+    image = np.full(grid.free.shape, np.nan)
+    image[tuple(grid.pixels.T)] = values
+    return image
+
+
+def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path, suptitle: str = "") -> None:
+    """Distance to the goal set as a heat map over the maze's x-y plane, walls drawn, one panel
+    per distance; points whose steepest descent does not reach the goal are hatched, and the
+    minima where those descents end are marked."""
+    rows, cols = grid.layout.shape
+    extent = (-cols / 2, cols / 2, -rows / 2, rows / 2)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 4.6), squeeze=False)
+    walls = np.array([[c == "#" for c in row] for row in grid.layout.rows], float)
+    for ax, panel in zip(axes[0], panels, strict=True):
+        values = panel.values
+        span = np.ptp(values) or 1.0
+        image = _raster(grid, (values - values.min()) / span)
+        shown = ax.imshow(image, extent=extent, cmap="viridis_r", origin="upper", interpolation="nearest")
+        ax.imshow(np.ma.masked_where(walls == 0, walls), extent=extent, cmap="Greys", vmin=0, vmax=1.2,
+                  origin="upper", interpolation="nearest")
+        end = grid.descend(values)
+        fails = np.linalg.norm(grid.xy[end] - grid.goal_xy, axis=1) > 0.5
+        ax.contourf(_raster(grid, fails.astype(float)), levels=[0.5, 1.5], colors="none", hatches=["////"],
+                    extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        traps = np.unique(end[fails])
+        ax.scatter(*grid.xy[traps].T, s=14, c="red", marker="x", label="false minimum")
+        ax.contour(_raster(grid, (values - values.min()) / span), levels=12, colors="white", linewidths=0.4,
+                   extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        ax.scatter(*grid.goal_xy, s=120, c="gold", marker="*", edgecolors="black", zorder=5, label="goal")
+        figures = []
+        if panel.spearman is not None:
+            figures.append(f"Spearman {panel.spearman:.3f}")
+        if panel.descent is not None:
+            figures.append(f"descent {panel.descent:.2f}")
+        ax.set_title(panel.title + ("\n" + ", ".join(figures) if figures else ""), fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02, label="distance to goal (scaled)")
+    axes[0][0].legend(loc="lower left", fontsize=7, framealpha=0.8)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
