@@ -44,16 +44,35 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
         span = np.ptp(values) or 1.0
         image = _raster(grid, (values - values.min()) / span)
         shown = ax.imshow(image, extent=extent, cmap="viridis_r", origin="upper", interpolation="nearest")
-        ax.imshow(np.ma.masked_where(walls == 0, walls), extent=extent, cmap="Greys", vmin=0, vmax=1.2,
-                  origin="upper", interpolation="nearest")
+        ax.imshow(
+            np.ma.masked_where(walls == 0, walls),
+            extent=extent,
+            cmap="Greys",
+            vmin=0,
+            vmax=1.2,
+            origin="upper",
+            interpolation="nearest",
+        )
         end = grid.descend(values)
         fails = np.linalg.norm(grid.xy[end] - grid.goal_xy, axis=1) > 0.5
-        ax.contourf(_raster(grid, fails.astype(float)), levels=[0.5, 1.5], colors="none", hatches=["////"],
-                    extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        ax.contourf(
+            _raster(grid, fails.astype(float)),
+            levels=[0.5, 1.5],
+            colors="none",
+            hatches=["////"],
+            extent=(extent[0], extent[1], extent[3], extent[2]),
+            origin="upper",
+        )
         traps = np.unique(end[fails])
         ax.scatter(*grid.xy[traps].T, s=14, c="red", marker="x", label="false minimum")
-        ax.contour(_raster(grid, (values - values.min()) / span), levels=12, colors="white", linewidths=0.4,
-                   extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        ax.contour(
+            _raster(grid, (values - values.min()) / span),
+            levels=12,
+            colors="white",
+            linewidths=0.4,
+            extent=(extent[0], extent[1], extent[3], extent[2]),
+            origin="upper",
+        )
         ax.scatter(*grid.goal_xy, s=120, c="gold", marker="*", edgecolors="black", zorder=5, label="goal")
         figures = []
         if panel.spearman is not None:
@@ -69,4 +88,34 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
         fig.suptitle(suptitle, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+@dataclass(frozen=True)
+class Scatter:
+    """2-D points coloured by timestep."""
+
+    title: str
+    points: np.ndarray  # (N, 2)
+    timestep: np.ndarray  # (N,)
+
+
+def plot_embeddings(panels: Sequence[Scatter], path: Path, suptitle: str = "") -> None:
+    """The paper's Table 1 as a picture: one scatter per panel, a shared timestep colour bar."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels) + 0.8, 4.2), squeeze=False)
+    vmax = max(float(p.timestep.max()) for p in panels) if panels else 1.0
+    shown = None
+    for ax, panel in zip(axes[0], panels, strict=True):
+        order = np.argsort(panel.timestep)  # late states drawn on top
+        shown = ax.scatter(
+            *panel.points[order].T, c=panel.timestep[order], s=4, cmap="plasma", vmin=0, vmax=vmax, linewidths=0
+        )
+        ax.set_title(panel.title, fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if shown is not None:
+        fig.colorbar(shown, ax=list(axes[0]), fraction=0.02, pad=0.01, label="timestep")
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=11)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
     plt.close(fig)

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from tdrp_cli import __version__
-from tdrp_cli.cli import collect, fit_encoder, info, recover
+from tdrp_cli.cli import collect, eval_encoder, fit_encoder, info, recover, viz
 from tdrp_cli.cli._common import TdrpGroup
 
 app = typer.Typer(
@@ -40,6 +40,8 @@ app.command("collect")(collect.collect_command)
 app.command("info")(info.info_command)
 app.command("recover")(recover.recover_command)
 app.command("fit-encoder")(fit_encoder.fit_encoder_command)
+app.command("eval-encoder")(eval_encoder.eval_encoder_command)
+app.command("viz")(viz.viz_command)
 
 
 def main() -> None:

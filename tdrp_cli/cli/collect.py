@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from tdrp_cli.cli._common import INTERRUPTED, ForceOpt, JsonOpt, print_json, progress_bar
-from tdrp_cli.collect import CollectConfig, EpisodeDone, collect
 from tdrp_cli.envs import SPEC_HELP
 
 
@@ -27,6 +26,8 @@ def collect_command(
     json_out: JsonOpt = False,
 ) -> None:
     """Record rollouts (random, scripted expert, or a trained policy) to MCAP shards."""
+    from tdrp_cli.collect import CollectConfig, EpisodeDone, collect
+
     config = CollectConfig(
         env=env,
         output=output,

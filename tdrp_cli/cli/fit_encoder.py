@@ -8,9 +8,6 @@ from typing import Annotated
 import typer
 
 from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, parse_sizes, print_json, progress_bar
-from tdrp_cli.encoder.distributed import init_from_env, is_main, shutdown
-from tdrp_cli.encoder.fit import EpochReport, FitConfig
-from tdrp_cli.encoder.train import fit_and_save
 
 
 def fit_encoder_command(
@@ -33,22 +30,39 @@ def fit_encoder_command(
 
     Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks).
     """
-    config = FitConfig(step=step, dim=dim, hidden=parse_sizes(hidden, "--hidden"), activation=activation,
-                       epochs=epochs, batch=batch, lr=lr, val_frac=val_frac, seed=seed, only_success=only_success)
+    from tdrp_cli.encoder.distributed import init_from_env, is_main, shutdown
+    from tdrp_cli.encoder.fit import EpochReport, FitConfig
+    from tdrp_cli.encoder.train import fit_and_save
+
+    config = FitConfig(
+        step=step,
+        dim=dim,
+        hidden=parse_sizes(hidden, "--hidden"),
+        activation=activation,
+        epochs=epochs,
+        batch=batch,
+        lr=lr,
+        val_frac=val_frac,
+        seed=seed,
+        only_success=only_success,
+    )
     init_from_env()
     try:
         main = is_main()
         bar = progress_bar("loss")
-        task = bar.add_task("fit-encoder", total=epochs, loss="")
-        if main:
-            bar.start()
+        task = bar.add_task("fit-encoder", total=epochs, loss="", start=False)
+
+        def on_start() -> None:
+            if main:
+                bar.start()
+                bar.start_task(task)
 
         def on_epoch(report: EpochReport) -> None:
             val = f", val {report.val_loss:.4f}" if report.val_loss is not None else ""
             bar.update(task, advance=1, loss=f"loss {report.train_loss:.4f}{val}")
 
         try:
-            outcome = fit_and_save(data, output, config, force, on_epoch if main else None)
+            outcome = fit_and_save(data, output, config, force, on_epoch if main else None, on_start)
         finally:
             bar.stop()
     finally:

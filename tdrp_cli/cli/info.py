@@ -5,11 +5,12 @@ from __future__ import annotations
 import typer
 
 from tdrp_cli.cli._common import DataArg, JsonOpt, print_json
-from tdrp_cli.data.summary import summarize
 
 
 def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
     """Shards, episodes, steps, success rate, lengths, returns, dims, env spec, policy."""
+    from tdrp_cli.data.summary import summarize
+
     summary = summarize(data)
     if json_out:
         print_json(summary.to_dict())

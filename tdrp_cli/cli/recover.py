@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from tdrp_cli.cli._common import ForceOpt, JsonOpt, print_json
-from tdrp_cli.data.recover import recover
 
 
 def recover_command(
@@ -18,6 +17,8 @@ def recover_command(
     json_out: JsonOpt = False,
 ) -> None:
     """Rewrite a damaged shard into a valid one holding every complete episode."""
+    from tdrp_cli.data.recover import recover
+
     report = recover(broken, output, force=force)
     if json_out:
         print_json(

@@ -108,16 +108,30 @@ class Dataset:
     def subset(self, episodes: np.ndarray) -> Dataset:
         """A dataset of just these episodes (in this order)."""
         episodes = np.asarray(episodes, dtype=np.int64)
-        rows = (np.concatenate([np.arange(self.episode_starts[e], self.episode_starts[e] + self.episode_lengths[e])
-                                for e in episodes]) if len(episodes) else np.zeros(0, np.int64))
+        rows = (
+            np.concatenate(
+                [np.arange(self.episode_starts[e], self.episode_starts[e] + self.episode_lengths[e]) for e in episodes]
+            )
+            if len(episodes)
+            else np.zeros(0, np.int64)
+        )
         lengths = self.episode_lengths[episodes]
         return Dataset(
-            obs=self.obs[rows], actions=self.actions[rows], rewards=self.rewards[rows],
-            terminated=self.terminated[rows], truncated=self.truncated[rows], success=self.success[rows],
+            obs=self.obs[rows],
+            actions=self.actions[rows],
+            rewards=self.rewards[rows],
+            terminated=self.terminated[rows],
+            truncated=self.truncated[rows],
+            success=self.success[rows],
             episode_starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths,
-            episode_lengths=lengths, episode_ids=self.episode_ids[episodes], episode_seeds=self.episode_seeds[episodes],
-            episode_success=self.episode_success[episodes], episode_returns=self.episode_returns[episodes],
-            final_obs=self.final_obs[episodes], shards=self.shards, metas=self.metas,
+            episode_lengths=lengths,
+            episode_ids=self.episode_ids[episodes],
+            episode_seeds=self.episode_seeds[episodes],
+            episode_success=self.episode_success[episodes],
+            episode_returns=self.episode_returns[episodes],
+            final_obs=self.final_obs[episodes],
+            shards=self.shards,
+            metas=self.metas,
         )
 
     def episode_states(self, e: int) -> np.ndarray:

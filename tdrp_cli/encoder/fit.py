@@ -33,10 +33,15 @@ class FitConfig:
     only_success: bool = False
 
     def __post_init__(self) -> None:
-        checks = [(self.step >= 1, "--step must be >= 1"), (self.dim >= 1, "--dim must be >= 1"),
-                  (all(h >= 1 for h in self.hidden), "--hidden sizes must be >= 1"),
-                  (self.epochs >= 1, "--epochs must be >= 1"), (self.batch >= 1, "--batch must be >= 1"),
-                  (self.lr > 0, "--lr must be > 0"), (0 <= self.val_frac < 1, "--val-frac must be in [0, 1)")]
+        checks = [
+            (self.step >= 1, "--step must be >= 1"),
+            (self.dim >= 1, "--dim must be >= 1"),
+            (all(h >= 1 for h in self.hidden), "--hidden sizes must be >= 1"),
+            (self.epochs >= 1, "--epochs must be >= 1"),
+            (self.batch >= 1, "--batch must be >= 1"),
+            (self.lr > 0, "--lr must be > 0"),
+            (0 <= self.val_frac < 1, "--val-frac must be in [0, 1)"),
+        ]
         for ok, message in checks:
             if not ok:
                 raise OptionError(message)
@@ -91,6 +96,23 @@ def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.nda
     if len(order) - held < 1:
         raise DatasetError("no episode left to train on")
     return np.sort(order[held:]), np.sort(order[:held])
+
+
+def mean_loss(
+    encoder: torch.nn.Module, episodes: EpisodeStates, step: int, anchors: int, windows_per_batch: int = 16
+) -> torch.Tensor:
+    """Eq. 2 averaged over every anchor of `episodes`, in the banded form (differentiable)."""
+    plan = plan_windows(episodes.starts, episodes.sizes, anchors)
+    width = anchors + 2 * step
+    states = torch.from_numpy(episodes.states)
+    total, count = torch.zeros(()), torch.zeros((), dtype=torch.long)
+    for first in range(0, len(plan), windows_per_batch):
+        batch = plan.take(np.arange(first, min(first + windows_per_batch, len(plan))))
+        index, valid = batch.index(width)
+        z = encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1])).reshape(len(batch), width, -1)
+        loss_sum, counted = banded_loss(z, torch.from_numpy(valid), anchors, step)
+        total, count = total + loss_sum, count + counted
+    return total / count.clamp(min=1)
 
 
 @dataclass
@@ -180,17 +202,7 @@ class Trainer:
         if self.val is None or len(self.val) == 0:
             return None
         self.encoder.eval()
-        plan = plan_windows(self.val.starts, self.val.sizes, self.anchors)
-        states = torch.from_numpy(self.val.states)
-        total, count = 0.0, 0
-        for first in range(0, len(plan), self.windows_per_batch):
-            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
-            index, valid = batch.index(self.width)
-            z = self.encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1]))
-            loss_sum, anchors = banded_loss(z.reshape(len(batch), self.width, -1), torch.from_numpy(valid),
-                                            self.anchors, self.config.step)
-            total, count = total + float(loss_sum), count + int(anchors)
-        return total / max(count, 1)
+        return float(mean_loss(self.encoder, self.val, self.config.step, self.anchors, self.windows_per_batch))
 
     def run(self, on_epoch: Callable[[EpochReport], None] | None = None) -> list[EpochReport]:
         history = []

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +53,7 @@ def save_encoder(path: Path, encoder: Encoder, method: str, train: dict, data: d
             "data": data,
             "metrics": metrics,
             "tool_version": __version__,
-            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
         },
         path,
     )
@@ -77,6 +77,7 @@ def load_encoder(path: str | Path) -> tuple[Encoder, dict[str, Any]]:
     if payload.get("format") != ENCODER_FORMAT:
         raise ModelFileError(f"{path}: a {payload.get('format')!r} file, not a tdrp encoder")
     if payload.get("version") != ENCODER_VERSION:
-        raise ModelFileError(f"{path}: encoder format version {payload.get('version')}, "
-                             f"this tdrp reads version {ENCODER_VERSION}")
+        raise ModelFileError(
+            f"{path}: encoder format version {payload.get('version')}, this tdrp reads version {ENCODER_VERSION}"
+        )
     return encoder_from_payload(payload, path), payload

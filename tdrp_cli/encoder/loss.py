@@ -33,7 +33,9 @@ def banded_loss(z: torch.Tensor, valid: torch.Tensor, anchors: int, step: int) -
     offsets = band_offsets(step).to(z.device)
     index = torch.arange(anchors, device=z.device)[:, None] + offsets[None, :]  # (L, 2*step)
     anchor_z = z[:, :anchors, None, :]  # (B, L, 1, d)
-    other_z = z[:, index]  # (B, L, 2*step, d)
+    # slices rather than a gather: the backward of a gather is a scatter-add, whose order (and so
+    # the trained weights) varies from run to run on several threads
+    other_z = torch.stack([z[:, k : k + anchors] for k in range(1, 2 * step + 1)], dim=2)  # (B, L, 2*step, d)
     dist = torch.linalg.vector_norm(anchor_z - other_z, dim=-1)  # (B, L, 2*step)
     pair_valid = valid[:, index] & valid[:, :anchors, None]
     positive = (offsets <= step)[None, None, :] & pair_valid
@@ -65,8 +67,9 @@ class WindowPlan:
         return np.clip(index, self.firsts[:, None], self.ends[:, None] - 1), valid
 
 
-def plan_windows(episode_starts: np.ndarray, episode_sizes: np.ndarray, anchors: int,
-                 rng: np.random.Generator | None = None) -> WindowPlan:
+def plan_windows(
+    episode_starts: np.ndarray, episode_sizes: np.ndarray, anchors: int, rng: np.random.Generator | None = None
+) -> WindowPlan:
     """Cut each episode (of `sizes` states) into runs of `anchors` anchors. With `rng`, each
     episode gets a random phase, so successive epochs pair states across different windows."""
     starts, firsts, ends = [], [], []

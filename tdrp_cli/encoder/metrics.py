@@ -89,24 +89,28 @@ def maze_layout_for(spec: EnvSpec) -> MazeLayout:
     return MazeLayout.load(spec.name)
 
 
-def maze_truth(encoder: Encoder, centres: np.ndarray, grid: FreeSpaceGrid, data: Dataset,
-               rng: np.random.Generator) -> MazeTruth:
+def maze_truth(
+    encoder: Encoder, centres: np.ndarray, grid: FreeSpaceGrid, data: Dataset, rng: np.random.Generator
+) -> MazeTruth:
     names = data.meta.obs_names
     still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
     dist_still = goal_distance(encoder.encode(still), centres)
     velocities = data.obs[rng.integers(data.num_steps, size=len(grid.xy))][:, velocity_columns(names)]
     moving = maze_observations(names, grid.xy, velocities, grid.goal_xy, rng)
     dist_moving = goal_distance(encoder.encode(moving), centres)
-    return MazeTruth(spearman(dist_still, grid.geodesic), spearman(dist_moving, grid.geodesic),
-                     grid.descent_fraction(dist_still))
+    return MazeTruth(
+        spearman(dist_still, grid.geodesic), spearman(dist_moving, grid.geodesic), grid.descent_fraction(dist_still)
+    )
 
 
-def evaluate(encoder: Encoder, data: Dataset, maze: EnvSpec | None = None, seed: int = 0,
-             clusters: int = 10) -> dict[str, float]:
+def evaluate(
+    encoder: Encoder, data: Dataset, maze: EnvSpec | None = None, seed: int = 0, clusters: int = 10
+) -> dict[str, float]:
     """Every figure for `encoder` and for raw observations, as a flat dict for `--json`."""
     if data.obs.shape[1] != encoder.config.obs_dim:
-        raise DatasetError(f"the data has {data.obs.shape[1]}-d observations, the encoder takes "
-                           f"{encoder.config.obs_dim}")
+        raise DatasetError(
+            f"the data has {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"
+        )
     report: dict[str, float] = {"episodes": data.num_episodes, "steps": data.num_steps}
     layout = maze_layout_for(maze) if maze is not None else None
     grid = FreeSpaceGrid(layout) if layout is not None else None

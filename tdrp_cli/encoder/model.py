@@ -73,5 +73,7 @@ class Encoder(nn.Module):
     def encode(self, obs: np.ndarray, batch: int = 65536) -> np.ndarray:
         """phi of a (N, obs_dim) array, in batches, as float32 numpy."""
         self.eval()
-        out = [self(torch.as_tensor(obs[i : i + batch], dtype=torch.float32)).numpy() for i in range(0, len(obs), batch)]
+        out = [
+            self(torch.as_tensor(obs[i : i + batch], dtype=torch.float32)).numpy() for i in range(0, len(obs), batch)
+        ]
         return np.concatenate(out) if out else np.zeros((0, self.config.out_dim), np.float32)

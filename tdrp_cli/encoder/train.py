@@ -27,15 +27,30 @@ def check_output(path: Path, force: bool) -> None:
         raise OptionError(f"{path.parent}: no such directory")
 
 
-def fit_and_save(data_paths: Sequence[Path], output: Path, config: FitConfig, force: bool = False,
-                 on_epoch: Callable[[EpochReport], None] | None = None) -> FitOutcome:
-    """Train on `data_paths` and write the encoder file (rank 0 only under torchrun)."""
+def fit_and_save(
+    data_paths: Sequence[Path],
+    output: Path,
+    config: FitConfig,
+    force: bool = False,
+    on_epoch: Callable[[EpochReport], None] | None = None,
+    on_start: Callable[[], None] | None = None,
+) -> FitOutcome:
+    """Train on `data_paths` and write the encoder file (rank 0 only under torchrun).
+
+    `on_start` runs once the inputs are known to be good, before the first epoch.
+    """
     check_output(output, force)
     data = load_dataset(data_paths)
+    if on_start is not None:
+        on_start()
     result = fit_encoder(data, config, on_epoch)
     last = result.history[-1]
-    metrics: dict[str, float] = {"train_loss": last.train_loss, "epochs": len(result.history),
-                                 "seconds": sum(r.seconds for r in result.history), "ranks": rank_and_world()[1]}
+    metrics: dict[str, float] = {
+        "train_loss": last.train_loss,
+        "epochs": len(result.history),
+        "seconds": sum(r.seconds for r in result.history),
+        "ranks": rank_and_world()[1],
+    }
     if last.val_loss is not None:
         metrics["val_loss"] = last.val_loss
         held = evaluate(result.encoder, data.subset(result.val_episodes), seed=config.seed)

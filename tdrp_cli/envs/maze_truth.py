@@ -73,8 +73,8 @@ class FreeSpaceGrid:
             out[:, k] = idx
         for k, (dr, dc) in enumerate(MOVES):
             if dr and dc:
-                vertical = out[:, np.flatnonzero((MOVES == (dr, 0)).all(axis=1))[0]]
-                horizontal = out[:, np.flatnonzero((MOVES == (0, dc)).all(axis=1))[0]]
+                vertical = out[:, np.flatnonzero(((dr, 0) == MOVES).all(axis=1))[0]]
+                horizontal = out[:, np.flatnonzero(((0, dc) == MOVES).all(axis=1))[0]]
                 out[(vertical < 0) | (horizontal < 0), k] = -1
         return out
 
@@ -110,15 +110,20 @@ class FreeSpaceGrid:
         return float(np.mean(np.linalg.norm(self.xy[end] - self.goal_xy, axis=1) <= radius))
 
 
-def maze_observations(obs_names: list[str], xy: np.ndarray, velocity: np.ndarray, goal_xy: np.ndarray,
-                      rng: np.random.Generator) -> np.ndarray:
+def maze_observations(
+    obs_names: list[str], xy: np.ndarray, velocity: np.ndarray, goal_xy: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """Observations a maze env would give at positions `xy` (M, 2) with `velocity` (M, 2),
     laid out by `obs_names` (as recorded in the dataset); distractors drawn from `rng`."""
     values = {
-        "achieved_goal[0]": xy[:, 0], "achieved_goal[1]": xy[:, 1],
-        "desired_goal[0]": np.full(len(xy), goal_xy[0]), "desired_goal[1]": np.full(len(xy), goal_xy[1]),
-        "observation[0]": xy[:, 0], "observation[1]": xy[:, 1],
-        "observation[2]": velocity[:, 0], "observation[3]": velocity[:, 1],
+        "achieved_goal[0]": xy[:, 0],
+        "achieved_goal[1]": xy[:, 1],
+        "desired_goal[0]": np.full(len(xy), goal_xy[0]),
+        "desired_goal[1]": np.full(len(xy), goal_xy[1]),
+        "observation[0]": xy[:, 0],
+        "observation[1]": xy[:, 1],
+        "observation[2]": velocity[:, 0],
+        "observation[3]": velocity[:, 1],
     }
     obs = np.empty((len(xy), len(obs_names)), np.float32)
     for k, name in enumerate(obs_names):

@@ -1,0 +1,55 @@
+"""`tdrp viz enc.pt [enc.pt...] DATA... -o fig.png`: the embedding picture, or `--landscape`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from tdrp_cli.cli._common import ForceOpt, print_json
+from tdrp_cli.errors import OptionError
+
+
+def _label(path: Path, header: dict) -> str:
+    step = header.get("train", {}).get("step")
+    return f"{header.get('method', 'tdrp')} step={step}" if step is not None else path.stem
+
+
+def viz_command(
+    paths: Annotated[list[Path], typer.Argument(help="Encoder files (.pt), then the dataset.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
+    landscape: Annotated[bool, typer.Option(help="Draw the distance landscape of a maze (needs --env).")] = False,
+    env: Annotated[str | None, typer.Option(help="The maze spec, for --landscape.")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to draw in the embedding picture.")] = 30,
+    seed: Annotated[int, typer.Option(help="Seed of t-SNE, PCA, k-means and episode choice.")] = 0,
+    force: ForceOpt = False,
+) -> None:
+    """Raw observations (t-SNE) beside each encoder's embedding (PCA), coloured by timestep;
+    with --landscape, the distance to the goal set over the maze beside raw, x-y and true distance."""
+    from tdrp_cli.data.reader import load_dataset
+    from tdrp_cli.encoder.io import load_encoder
+    from tdrp_cli.envs import parse_env_spec
+    from tdrp_cli.viz import embedding_figure, landscape_figure
+
+    encoder_paths = [p for p in paths if p.suffix == ".pt"]
+    data_paths = [p for p in paths if p.suffix != ".pt"]
+    if not encoder_paths or not data_paths:
+        raise OptionError("viz takes one or more encoder files (.pt) followed by the dataset")
+    if output.suffix.lower() != ".png":
+        raise OptionError(f"{output}: the figure is written as PNG; name it .png")
+    if output.exists() and not force:
+        raise OptionError(f"{output}: already exists; pass --force to overwrite it")
+    if landscape and not env:
+        raise OptionError("--landscape needs --env maze:<layout>")
+    encoders = []
+    for path in encoder_paths:
+        model, header = load_encoder(path)
+        encoders.append((_label(path, header), model))
+    data = load_dataset(data_paths)
+    if landscape:
+        figures = landscape_figure(encoders, data, parse_env_spec(env), output, seed)
+        print_json({"output": str(output), "figures": figures})
+    else:
+        embedding_figure(encoders, data, output, episodes, seed)
+        typer.echo(f"wrote {output}")

@@ -1,0 +1,173 @@
+"""The TDRP encoder: the banded loss against a plain Eq. 2, training, the file, the commands."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from conftest import SHIPPED, run_tdrp
+from PIL import Image
+from reference_loss import reference_loss
+
+from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, fit_encoder, mean_loss
+from tdrp_cli.encoder.io import load_encoder
+from tdrp_cli.encoder.model import Encoder, EncoderConfig
+
+
+def random_episodes(rng, sizes, obs_dim=5):
+    states = [rng.standard_normal((n, obs_dim)).astype(np.float32) * 0.3 for n in sizes]
+    flat = np.concatenate(states)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    return states, EpisodeStates(flat, starts, np.array(sizes, np.int64), np.arange(len(sizes)))
+
+
+@pytest.mark.parametrize("sizes,step,anchors", [
+    ([40, 17, 63, 2, 9], 5, 8),  # uneven lengths, some shorter than 2*step and than step
+    ([30, 30], 10, 4),
+    ([12, 3, 25], 6, 40),  # windows longer than every episode
+    ([7], 20, 3),  # one episode shorter than step
+])
+def test_banded_loss_equals_plain_eq2_with_gradients(sizes, step, anchors):
+    rng = np.random.default_rng(sum(sizes))
+    states, packed = random_episodes(rng, sizes)
+    torch.manual_seed(0)
+    encoder = Encoder(EncoderConfig(5, dim=4, hidden=(16,)))
+    banded = mean_loss(encoder, packed, step, anchors, windows_per_batch=3)
+    banded.backward()
+    banded_grads = [p.grad.clone() for p in encoder.parameters()]
+    encoder.zero_grad()
+    plain = reference_loss(encoder, [torch.from_numpy(s) for s in states], step)
+    plain.backward()
+    assert torch.allclose(banded, plain, rtol=1e-5, atol=1e-6)
+    for a, b in zip(banded_grads, [p.grad for p in encoder.parameters()], strict=True):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert plain.item() > 0  # both the pull and the hinge terms were exercised
+
+
+def test_same_seed_same_weights_and_training_lowers_the_loss():
+    data = load_dataset(SHIPPED).subset(np.arange(40))
+    config = FitConfig(step=10, dim=8, hidden=(32, 32), epochs=3, seed=5)
+    first, second = fit_encoder(data, config), fit_encoder(data, config)
+    for key, value in first.encoder.state_dict().items():
+        assert torch.equal(value, second.encoder.state_dict()[key]), key
+    assert first.history[-1].train_loss < first.history[0].train_loss
+    other = fit_encoder(data, FitConfig(step=10, dim=8, hidden=(32, 32), epochs=3, seed=6))
+    assert not torch.equal(other.encoder.net[0].weight, first.encoder.net[0].weight)
+    assert len(first.val_episodes) == 4 and not set(first.val_episodes) & set(first.train_episodes)
+
+
+@pytest.fixture(scope="module")
+def encoder_file(tmp_path_factory, tiny_dataset):
+    out = tmp_path_factory.mktemp("enc") / "enc.pt"
+    result = run_tdrp("fit-encoder", tiny_dataset, "-o", out, "--step", "10", "--epochs", "2", "--hidden", "32,32",
+                      "--dim", "8", "--val-frac", "0.34", "--json")
+    assert result.code == 0, result.stderr
+    metrics = result.json()
+    assert metrics["epochs"] == 2 and metrics["val_loss"] > 0 and -1 <= metrics["val_tdrp_pairs_spearman"] <= 1
+    assert "fit-encoder" in result.stderr
+    return out
+
+
+def test_encoder_file_is_weights_only_and_self_describing(encoder_file, tiny_dataset):
+    payload = torch.load(encoder_file, weights_only=True)
+    assert payload["format"] == "tdrp.encoder" and payload["version"] == 1 and payload["method"] == "tdrp"
+    assert payload["train"]["step"] == 10 and payload["config"]["hidden"] == [32, 32]
+    assert payload["data"]["env_spec"] == "maze:umaze?start=random&distractors=2"
+    assert payload["data"]["obs_names"][-1] == "distractor[1]"
+    model, header = load_encoder(encoder_file)
+    data = load_dataset(tiny_dataset)
+    z = model.encode(data.obs)
+    assert z.shape == (data.num_steps, 8) and np.isfinite(z).all()
+    train = np.concatenate([data.episode_states(e) for e in header["data"]["train_episodes"]])
+    assert torch.allclose(model.obs_mean, torch.as_tensor(train.mean(0)), atol=1e-5)  # from the training episodes
+
+
+def test_eval_encoder_with_ground_truth(encoder_file, tiny_dataset):
+    result = run_tdrp("eval-encoder", encoder_file, tiny_dataset, "--env", "maze:umaze", "--json")
+    assert result.code == 0, result.stderr
+    report = result.json()
+    for key in ("pairs_spearman", "final_spearman", "truth_spearman_still", "truth_spearman_moving", "descent"):
+        assert -1 <= report[f"tdrp_{key}"] <= 1 and -1 <= report[f"raw_{key}"] <= 1, key
+    assert report["true_descent"] == 1.0 and 0 < report["xy_descent"] < 1
+    text = run_tdrp("eval-encoder", encoder_file, tiny_dataset)
+    assert text.code == 0 and "Spearman" in text.stdout and "ground truth" not in text.stdout
+
+
+def test_viz_writes_real_pngs(encoder_file, tiny_dataset, tmp_path):
+    out = tmp_path / "emb.png"
+    result = run_tdrp("viz", encoder_file, encoder_file, tiny_dataset, "-o", out, "--episodes", "4")
+    assert result.code == 0, result.stderr
+    with Image.open(out) as image:
+        assert image.format == "PNG" and image.width > 800
+    land = tmp_path / "land.png"
+    result = run_tdrp("viz", "--landscape", encoder_file, tiny_dataset, "--env", "maze:umaze", "-o", land)
+    assert result.code == 0, result.stderr
+    assert result.json()["figures"]["true shortest path"]["descent"] == 1.0
+    with Image.open(land) as image:
+        assert image.format == "PNG" and image.width > 1500
+
+
+def test_fit_encoder_under_torchrun(tiny_dataset, tmp_path):
+    out = tmp_path / "ddp.pt"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29541", "-m",
+           "tdrp_cli", "fit-encoder", str(tiny_dataset), "-o", str(out), "--step", "5", "--epochs", "2",
+           "--hidden", "16", "--dim", "4", "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count('"output"') == 1  # rank 0 alone prints and writes
+    _, header = load_encoder(out)
+    assert header["metrics"]["ranks"] == 2
+
+
+@pytest.mark.parametrize("content,problem", [
+    (None, "no such file"), (b"", "empty file"), (b"garbage" * 10, "not a tdrp encoder file"),
+])
+def test_bad_encoder_files(tmp_path, tiny_dataset, content, problem):
+    path = tmp_path / "enc.pt"
+    if content is not None:
+        path.write_bytes(content)
+    result = run_tdrp("eval-encoder", path, tiny_dataset)
+    assert result.code == 2 and problem in result.error_line() and "enc.pt" in result.error_line()
+
+
+def test_foreign_torch_files_are_refused(tmp_path, tiny_dataset, encoder_file):
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    result = run_tdrp("eval-encoder", other, tiny_dataset)
+    assert result.code == 2 and "no format header" in result.error_line()
+    future = tmp_path / "future.pt"
+    payload = torch.load(encoder_file, weights_only=True)
+    torch.save({**payload, "version": 99}, future)
+    result = run_tdrp("eval-encoder", future, tiny_dataset)
+    assert result.code == 2 and "version 99" in result.error_line()
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": "tdrp.encoder", "evil": object()}, pickled)
+    result = run_tdrp("eval-encoder", pickled, tiny_dataset)
+    assert result.code == 2 and "not a tdrp encoder file" in result.error_line()
+
+
+@pytest.mark.parametrize("args,problem", [
+    (["--step", "0"], "--step must be >= 1"),
+    (["--hidden", "256,x"], "--hidden"),
+    (["--val-frac", "1.5"], "--val-frac"),
+    (["--epochs", "0"], "--epochs"),
+])
+def test_bad_fit_options(tmp_path, tiny_dataset, args, problem):
+    result = run_tdrp("fit-encoder", tiny_dataset, "-o", tmp_path / "e.pt", *args)
+    assert result.code == 2 and problem in result.error_line()
+    assert not (tmp_path / "e.pt").exists()
+
+
+def test_fit_encoder_never_overwrites(tmp_path, tiny_dataset, encoder_file):
+    before = encoder_file.read_bytes()
+    result = run_tdrp("fit-encoder", tiny_dataset, "-o", encoder_file, "--epochs", "1")
+    assert result.code == 2 and "already exists" in result.error_line() and encoder_file.read_bytes() == before
+
+
+def test_eval_needs_a_maze_for_ground_truth(encoder_file, tiny_dataset):
+    result = run_tdrp("eval-encoder", encoder_file, tiny_dataset, "--env", "gym:CartPole-v1")
+    assert result.code == 2 and "need a maze" in result.error_line()
