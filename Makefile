@@ -31,6 +31,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_data.py
+	$(BIN)/python bench/bench_encoder.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check tdrp_cli tests bench

@@ -146,7 +146,11 @@ class Trainer:
 
     def _moments(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std of the training states over every rank's episodes."""
-        total = torch.tensor(np.stack([states.sum(0, dtype=np.float64), np.square(states, dtype=np.float64).sum(0)]))
+        sums = np.zeros((2, states.shape[1]))
+        for first in range(0, len(states), 65536):  # in pieces: no float64 copy of all the data
+            piece = states[first : first + 65536].astype(np.float64)
+            sums += (piece.sum(0), np.square(piece).sum(0))
+        total = torch.from_numpy(sums)
         count = torch.tensor([float(len(states))], dtype=torch.float64)
         if self.world > 1:
             dist.all_reduce(total)

@@ -19,30 +19,35 @@ import torch
 MARGIN = 1.0
 
 
-def band_offsets(step: int) -> torch.Tensor:
-    return torch.arange(1, 2 * step + 1)
+def _bands(anchors: int, width: int, step: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(L, W) masks of each anchor's positives (offset 1..step) and negatives (step+1..2*step)."""
+    offset = torch.arange(width, device=device)[None, :] - torch.arange(anchors, device=device)[:, None]
+    return (offset >= 1) & (offset <= step), (offset > step) & (offset <= 2 * step)
 
 
 def banded_loss(z: torch.Tensor, valid: torch.Tensor, anchors: int, step: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Eq. 2 over windows.
 
     z: (B, W, d) embeddings of W consecutive states per window, W = anchors + 2*step;
-    valid: (B, W) bool, False past the episode's end. Anchors are the first `anchors` states.
+    valid: (B, W) bool, False outside the episode. Anchors are the first `anchors` states.
     Returns (sum of per-anchor losses, number of anchors that count).
+
+    Distances come from one batched matrix product per window (||a||^2 + ||b||^2 - 2 a.b, the
+    window centred first so that the subtraction loses no precision), so the cost is a few
+    (L, W) matrices instead of an (L, 2*step, d) tensor of differences.
     """
-    offsets = band_offsets(step).to(z.device)
-    index = torch.arange(anchors, device=z.device)[:, None] + offsets[None, :]  # (L, 2*step)
-    anchor_z = z[:, :anchors, None, :]  # (B, L, 1, d)
-    # slices rather than a gather: the backward of a gather is a scatter-add, whose order (and so
-    # the trained weights) varies from run to run on several threads
-    other_z = torch.stack([z[:, k : k + anchors] for k in range(1, 2 * step + 1)], dim=2)  # (B, L, 2*step, d)
-    dist = torch.linalg.vector_norm(anchor_z - other_z, dim=-1)  # (B, L, 2*step)
-    pair_valid = valid[:, index] & valid[:, :anchors, None]
-    positive = (offsets <= step)[None, None, :] & pair_valid
-    negative = (offsets > step)[None, None, :] & pair_valid
-    per_pair = torch.where(positive, dist, torch.zeros_like(dist))
-    per_pair = per_pair + torch.where(negative, torch.clamp(MARGIN - dist, min=0.0), torch.zeros_like(dist))
-    counts = positive[..., 0]  # an anchor counts when its first positive exists
+    width = z.shape[1]
+    centred = z - z.mean(dim=1, keepdim=True)
+    squares = (centred * centred).sum(dim=-1)  # (B, W)
+    gram = torch.bmm(centred[:, :anchors], centred.transpose(1, 2))  # (B, L, W)
+    dist = torch.sqrt((squares[:, :anchors, None] + squares[:, None, :] - 2 * gram).clamp(min=1e-12))
+    positive, negative = _bands(anchors, width, step, z.device)
+    pair_valid = valid[:, :anchors, None] & valid[:, None, :]
+    positive = positive[None] & pair_valid
+    negative = negative[None] & pair_valid
+    zero = torch.zeros((), dtype=z.dtype, device=z.device)
+    per_pair = torch.where(positive, dist, zero) + torch.where(negative, torch.clamp(MARGIN - dist, min=0.0), zero)
+    counts = positive[:, :, :].any(dim=-1)  # an anchor counts when it has a positive in its episode
     return per_pair.sum(), counts.sum()
 
 
