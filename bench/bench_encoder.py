@@ -74,8 +74,10 @@ def bench_loss(step: int, obs_dim: int) -> None:
     plain_s = time.perf_counter() - start
     print(f"loss, step {step}, {obs_dim}-d obs, MLP 256-256-32, forward + backward, {pairs:,} pairs")
     print(f"  plain Eq. 2 (per anchor)  {pairs / plain_s:12,.0f} pairs/s")
-    print(f"  banded                    {pairs / banded_s:12,.0f} pairs/s   speed-up {plain_s / banded_s:.0f}x"
-          " (goal >= 50x)")
+    print(
+        f"  banded                    {pairs / banded_s:12,.0f} pairs/s   speed-up {plain_s / banded_s:.0f}x"
+        " (goal >= 50x)"
+    )
 
 
 def bench_epoch(states: int, step: int, obs_dim: int, episode_len: int) -> None:
@@ -86,11 +88,15 @@ def bench_epoch(states: int, step: int, obs_dim: int, episode_len: int) -> None:
     trainer.train_epoch()
     seconds = time.perf_counter() - start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(f"epoch, {len(data.states):,} states ({obs_dim}-d, episodes of {episode_len}), step {step}, "
-          f"batch 4096 anchors, {torch.get_num_threads()} threads")
+    print(
+        f"epoch, {len(data.states):,} states ({obs_dim}-d, episodes of {episode_len}), step {step}, "
+        f"batch 4096 anchors, {torch.get_num_threads()} threads"
+    )
     print(f"  {seconds:.1f} s per epoch (goal <= 30 s)   {pairs_in(data, step) / seconds:,.0f} pairs/s")
-    print(f"  peak RSS {peak / 1024:.0f} MB: {(peak - before) / 1024:.0f} MB more than before the data was made "
-          f"(the data itself {data.states.nbytes / 1e6:.0f} MB)")
+    print(
+        f"  peak RSS {peak / 1024:.0f} MB: {(peak - before) / 1024:.0f} MB more than before the data was made "
+        f"(the data itself {data.states.nbytes / 1e6:.0f} MB)"
+    )
 
 
 def main() -> None:

@@ -37,9 +37,13 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
     minima where those descents end are marked."""
     rows, cols = grid.layout.shape
     extent = (-cols / 2, cols / 2, -rows / 2, rows / 2)
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 4.6), squeeze=False)
+    ncols = len(panels) if len(panels) <= 5 else 4
+    nrows = -(-len(panels) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols, 4.4 * nrows + 0.4), squeeze=False)
+    for ax in axes.flat[len(panels) :]:
+        ax.axis("off")
     walls = np.array([[c == "#" for c in row] for row in grid.layout.rows], float)
-    for ax, panel in zip(axes[0], panels, strict=True):
+    for ax, panel in zip(axes.flat, panels, strict=False):
         values = panel.values
         span = np.ptp(values) or 1.0
         image = _raster(grid, (values - values.min()) / span)

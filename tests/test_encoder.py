@@ -25,12 +25,15 @@ def random_episodes(rng, sizes, obs_dim=5):
     return states, EpisodeStates(flat, starts, np.array(sizes, np.int64), np.arange(len(sizes)))
 
 
-@pytest.mark.parametrize("sizes,step,anchors", [
-    ([40, 17, 63, 2, 9], 5, 8),  # uneven lengths, some shorter than 2*step and than step
-    ([30, 30], 10, 4),
-    ([12, 3, 25], 6, 40),  # windows longer than every episode
-    ([7], 20, 3),  # one episode shorter than step
-])
+@pytest.mark.parametrize(
+    "sizes,step,anchors",
+    [
+        ([40, 17, 63, 2, 9], 5, 8),  # uneven lengths, some shorter than 2*step and than step
+        ([30, 30], 10, 4),
+        ([12, 3, 25], 6, 40),  # windows longer than every episode
+        ([7], 20, 3),  # one episode shorter than step
+    ],
+)
 def test_banded_loss_equals_plain_eq2_with_gradients(sizes, step, anchors):
     rng = np.random.default_rng(sum(sizes))
     states, packed = random_episodes(rng, sizes)
@@ -63,8 +66,23 @@ def test_same_seed_same_weights_and_training_lowers_the_loss():
 @pytest.fixture(scope="module")
 def encoder_file(tmp_path_factory, tiny_dataset):
     out = tmp_path_factory.mktemp("enc") / "enc.pt"
-    result = run_tdrp("fit-encoder", tiny_dataset, "-o", out, "--step", "10", "--epochs", "2", "--hidden", "32,32",
-                      "--dim", "8", "--val-frac", "0.34", "--json")
+    result = run_tdrp(
+        "fit-encoder",
+        tiny_dataset,
+        "-o",
+        out,
+        "--step",
+        "10",
+        "--epochs",
+        "2",
+        "--hidden",
+        "32,32",
+        "--dim",
+        "8",
+        "--val-frac",
+        "0.34",
+        "--json",
+    )
     assert result.code == 0, result.stderr
     metrics = result.json()
     assert metrics["epochs"] == 2 and metrics["val_loss"] > 0 and -1 <= metrics["val_tdrp_pairs_spearman"] <= 1
@@ -113,9 +131,28 @@ def test_viz_writes_real_pngs(encoder_file, tiny_dataset, tmp_path):
 
 def test_fit_encoder_under_torchrun(tiny_dataset, tmp_path):
     out = tmp_path / "ddp.pt"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29541", "-m",
-           "tdrp_cli", "fit-encoder", str(tiny_dataset), "-o", str(out), "--step", "5", "--epochs", "2",
-           "--hidden", "16", "--dim", "4", "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--master_port=29541",
+        "-m",
+        "tdrp_cli",
+        "fit-encoder",
+        str(tiny_dataset),
+        "-o",
+        str(out),
+        "--step",
+        "5",
+        "--epochs",
+        "2",
+        "--hidden",
+        "16",
+        "--dim",
+        "4",
+        "--json",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count('"output"') == 1  # rank 0 alone prints and writes
@@ -123,9 +160,14 @@ def test_fit_encoder_under_torchrun(tiny_dataset, tmp_path):
     assert header["metrics"]["ranks"] == 2
 
 
-@pytest.mark.parametrize("content,problem", [
-    (None, "no such file"), (b"", "empty file"), (b"garbage" * 10, "not a tdrp encoder file"),
-])
+@pytest.mark.parametrize(
+    "content,problem",
+    [
+        (None, "no such file"),
+        (b"", "empty file"),
+        (b"garbage" * 10, "not a tdrp encoder file"),
+    ],
+)
 def test_bad_encoder_files(tmp_path, tiny_dataset, content, problem):
     path = tmp_path / "enc.pt"
     if content is not None:
@@ -150,12 +192,15 @@ def test_foreign_torch_files_are_refused(tmp_path, tiny_dataset, encoder_file):
     assert result.code == 2 and "not a tdrp encoder file" in result.error_line()
 
 
-@pytest.mark.parametrize("args,problem", [
-    (["--step", "0"], "--step must be >= 1"),
-    (["--hidden", "256,x"], "--hidden"),
-    (["--val-frac", "1.5"], "--val-frac"),
-    (["--epochs", "0"], "--epochs"),
-])
+@pytest.mark.parametrize(
+    "args,problem",
+    [
+        (["--step", "0"], "--step must be >= 1"),
+        (["--hidden", "256,x"], "--hidden"),
+        (["--val-frac", "1.5"], "--val-frac"),
+        (["--epochs", "0"], "--epochs"),
+    ],
+)
 def test_bad_fit_options(tmp_path, tiny_dataset, args, problem):
     result = run_tdrp("fit-encoder", tiny_dataset, "-o", tmp_path / "e.pt", *args)
     assert result.code == 2 and problem in result.error_line()
