@@ -1,11 +1,27 @@
-"""Goal centres: k-means (scikit-learn) over encoded goal states, and the distance to them."""
+"""Goal centres: k-means (scikit-learn) over encoded goal states, and the distance to them.
+
+`--from final` takes the final states of successful episodes (the task's goal); `--from initial`
+takes the initial states of episodes, for skill chaining: the next skill's starting states are
+the goal of the skill before it.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
+import torch
 from sklearn.cluster import KMeans
 
-from tdrp_cli.errors import DatasetError, OptionError
+from tdrp_cli.data.reader import Dataset
+from tdrp_cli.encoder.io import atomic_torch_save, encoder_fingerprint, read_torch_file
+from tdrp_cli.encoder.model import Encoder
+from tdrp_cli.errors import DatasetError, ModelFileError, OptionError
+
+GOALS_FORMAT = "tdrp.goals"
+GOALS_VERSION = 1
+SOURCES = ("final", "initial")
 
 
 def fit_centres(embeddings: np.ndarray, clusters: int, seed: int = 0) -> np.ndarray:
@@ -25,3 +41,95 @@ def goal_distance(embeddings: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """min_k ||z - c_k|| for each row of `embeddings`."""
     diff = embeddings[:, None, :] - centres[None, :, :]
     return np.sqrt(np.min(np.einsum("nkd,nkd->nk", diff, diff), axis=1))
+
+
+def goal_states(data: Dataset, source: str) -> np.ndarray:
+    """The raw states the goal set is made of."""
+    if source == "final":
+        states = data.final_obs[data.episode_success]
+        if len(states) == 0:
+            raise DatasetError(f"{data.shards[0]}: no successful episode, so no goal states (--from final)")
+        return states
+    if source == "initial":  # where the next skill's successful runs began (the paper's 3.2)
+        starts = data.episode_starts[data.episode_success]
+        if len(starts) == 0:
+            raise DatasetError(f"{data.shards[0]}: no successful episode, so no initial states (--from initial)")
+        return data.obs[starts]
+    raise OptionError(f"--from {source!r}: expected one of {', '.join(SOURCES)}")
+
+
+@dataclass(frozen=True)
+class GoalSet:
+    """Centres in an encoder's embedding space, tied to that encoder by its fingerprint."""
+
+    centres: np.ndarray  # (k, d)
+    source: str  # final | initial
+    encoder_fingerprint: str
+    states: int  # goal states clustered
+    start_distance: float  # mean distance of the data's initial states to the centres (a scale)
+    env_spec: str
+    goal_states: np.ndarray | None = None  # the raw states clustered, so online TDRP can re-encode them
+
+    @property
+    def mode(self) -> str:
+        return "goal" if self.source == "final" else "chain"
+
+    def save(self, path: Path) -> None:
+        atomic_torch_save(
+            {
+                "format": GOALS_FORMAT,
+                "version": GOALS_VERSION,
+                "centres": torch.from_numpy(self.centres),
+                "source": self.source,
+                "mode": self.mode,
+                "encoder_fingerprint": self.encoder_fingerprint,
+                "states": self.states,
+                "start_distance": self.start_distance,
+                "env_spec": self.env_spec,
+                "goal_states": torch.from_numpy(self.goal_states) if self.goal_states is not None else None,
+            },
+            path,
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> GoalSet:
+        payload = read_torch_file(path, "tdrp goals")
+        if payload.get("format") != GOALS_FORMAT:
+            raise ModelFileError(f"{path}: a {payload.get('format')!r} file, not a tdrp goals file")
+        if payload.get("version") != GOALS_VERSION:
+            raise ModelFileError(
+                f"{path}: goals format version {payload.get('version')}, this tdrp reads version {GOALS_VERSION}"
+            )
+        try:
+            states = payload.get("goal_states")
+            return cls(
+                payload["centres"].numpy(),
+                payload["source"],
+                payload["encoder_fingerprint"],
+                int(payload["states"]),
+                float(payload["start_distance"]),
+                payload["env_spec"],
+                states.numpy() if states is not None else None,
+            )
+        except (KeyError, AttributeError, TypeError) as exc:
+            raise ModelFileError(f"{path}: malformed goals file ({exc})") from None
+
+
+def make_goals(encoder: Encoder, data: Dataset, source: str = "final", clusters: int = 10, seed: int = 0) -> GoalSet:
+    """Encode the goal states of `data` and cluster them."""
+    if data.obs.shape[1] != encoder.config.obs_dim:
+        raise DatasetError(
+            f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"
+        )
+    states = goal_states(data, source)
+    centres = fit_centres(encoder.encode(states), clusters, seed)
+    start = goal_distance(encoder.encode(data.obs[data.episode_starts]), centres) if data.num_episodes else [0.0]
+    return GoalSet(
+        centres,
+        source,
+        encoder_fingerprint(encoder),
+        len(states),
+        float(np.mean(start)),
+        data.meta.env_spec,
+        states.astype(np.float32),
+    )

@@ -78,6 +78,14 @@ def parse_sizes(text: str, option: str) -> tuple[int, ...]:
     return sizes
 
 
+def check_new_output(path: Path, force: bool) -> None:
+    """Refuse to overwrite a file unless --force, and to write into a missing directory."""
+    if path.exists() and not force:
+        raise OptionError(f"{path}: already exists; pass --force to overwrite it")
+    if not path.parent.exists():
+        raise OptionError(f"{path.parent}: no such directory")
+
+
 def print_json(data: dict[str, Any]) -> None:
     typer.echo(json.dumps(data, sort_keys=False, default=str))
 

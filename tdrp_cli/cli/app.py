@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from tdrp_cli import __version__
-from tdrp_cli.cli import collect, eval_encoder, fit_encoder, info, recover, viz
+from tdrp_cli.cli import collect, eval_encoder, evaluate, fit_encoder, goals, info, recover, shape, train, viz
 from tdrp_cli.cli._common import TdrpGroup
 
 app = typer.Typer(
@@ -42,6 +42,10 @@ app.command("recover")(recover.recover_command)
 app.command("fit-encoder")(fit_encoder.fit_encoder_command)
 app.command("eval-encoder")(eval_encoder.eval_encoder_command)
 app.command("viz")(viz.viz_command)
+app.command("goals")(goals.goals_command)
+app.command("shape")(shape.shape_command)
+app.command("train")(train.train_command)
+app.command("evaluate")(evaluate.evaluate_command)
 
 
 def main() -> None:

@@ -127,22 +127,31 @@ class EpochReport:
 class Trainer:
     """One encoder, its optimiser and its data; `run` does the epochs."""
 
-    def __init__(self, config: FitConfig, train: EpisodeStates, val: EpisodeStates | None):
+    def __init__(
+        self, config: FitConfig, train: EpisodeStates, val: EpisodeStates | None, encoder: Encoder | None = None
+    ):
         self.config = config
         self.train, self.val = train, val
         self.rank, self.world = rank_and_world()
         torch.manual_seed(config.seed)
-        self.encoder = Encoder(EncoderConfig(train.states.shape[1], config.dim, config.hidden, config.activation))
-        self.encoder.set_normaliser(*self._moments(train.states))
+        if encoder is None:
+            encoder = Encoder(EncoderConfig(train.states.shape[1], config.dim, config.hidden, config.activation))
+            encoder.set_normaliser(*self._moments(train.states))
+        self.encoder = encoder  # given: keep training it (online TDRP), normaliser unchanged
         self.model: torch.nn.Module = self.encoder
         if self.world > 1:  # DDP broadcasts rank 0's initial weights and averages gradients
             self.model = torch.nn.parallel.DistributedDataParallel(self.encoder)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
-        self.anchors = config.anchors_per_window(self._all_max(int(train.sizes.max())))
-        self.width = self.anchors + 2 * config.step
-        self.windows_per_batch = max(1, config.batch // self.anchors)
-        self.states = torch.from_numpy(train.states)
         self.rng = np.random.default_rng([config.seed, self.rank])
+        self.set_data(train)
+
+    def set_data(self, train: EpisodeStates) -> None:
+        """Train on other episodes from now on (online TDRP feeds the policy's recent ones)."""
+        self.train = train
+        self.anchors = self.config.anchors_per_window(self._all_max(int(train.sizes.max())))
+        self.width = self.anchors + 2 * self.config.step
+        self.windows_per_batch = max(1, self.config.batch // self.anchors)
+        self.states = torch.from_numpy(train.states)
 
     def _moments(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std of the training states over every rank's episodes."""

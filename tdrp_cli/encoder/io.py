@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from datetime import UTC, datetime
 from pathlib import Path
@@ -39,6 +41,16 @@ def read_torch_file(path: Path, kind: str) -> dict[str, Any]:
     if not isinstance(payload, dict) or "format" not in payload:
         raise ModelFileError(f"{path}: not a {kind} file (no format header)")
     return payload
+
+
+def encoder_fingerprint(encoder: Encoder) -> str:
+    """A content hash of the encoder (config and every tensor): the identity goals and reward
+    models record, so a goal set is never paired with another encoder by mistake."""
+    digest = hashlib.sha256(json.dumps(encoder.config.to_dict(), sort_keys=True).encode())
+    for key, value in sorted(encoder.state_dict().items()):
+        digest.update(key.encode())
+        digest.update(value.detach().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 def save_encoder(path: Path, encoder: Encoder, method: str, train: dict, data: dict, metrics: dict) -> None:

@@ -1,0 +1,32 @@
+"""`tdrp evaluate ENV policy.zip --episodes N`: success rate, mean raw return, mean length."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from tdrp_cli.cli._common import JsonOpt, print_json, progress_bar
+
+
+def evaluate_command(
+    env: Annotated[str, typer.Argument(help="Env spec.", show_default=False)],
+    policy: Annotated[Path, typer.Argument(help="A stable-baselines3 PPO zip.", show_default=False)],
+    episodes: Annotated[int, typer.Option(help="Episodes to roll out.")] = 20,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded from (seed, i).")] = 10_000,
+    json_out: JsonOpt = False,
+) -> None:
+    """Roll out a policy deterministically; report success rate, mean raw return and length."""
+    from tdrp_cli.rl.evaluate import evaluate_policy
+
+    with progress_bar() as bar:
+        task = bar.add_task("evaluate", total=episodes)
+        result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task))
+    if json_out:
+        print_json(result.__dict__)
+    else:
+        typer.echo(
+            f"{result.episodes} episodes: success {result.success_rate:.1%}, mean return "
+            f"{result.mean_return:.3f}, mean length {result.mean_length:.1f}"
+        )

@@ -1,0 +1,81 @@
+"""Apply a reward model inside a stable-baselines3 VecEnv: one forward pass for all envs per step.
+
+The raw reward and the shaped one stay visible in `infos` (`raw_reward`, `shaped_reward`), and at
+each episode's end `infos[i]["tdrp_episode"]` holds its raw and shaped return and its success.
+The state an action led to is the real one at an episode's end (`terminal_observation`), not
+the next episode's first state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from tdrp_cli.errors import OptionError
+from tdrp_cli.reward.model import RewardModel
+
+
+class ShapedReward(VecEnvWrapper):
+    """With `model=None` it only keeps the statistics, so shaped and raw runs log alike."""
+
+    def __init__(self, venv: VecEnv, model: RewardModel | None = None):
+        super().__init__(venv)
+        obs_dim = int(np.prod(venv.observation_space.shape))
+        if model is not None and model.obs_dim != obs_dim:
+            raise OptionError(
+                f"the reward model takes {model.obs_dim}-d observations (made on {model.env_spec}), "
+                f"this env gives {obs_dim}-d ones"
+            )
+        self.model = model
+        self._distance = np.zeros(self.num_envs)
+        self._raw = np.zeros(self.num_envs)
+        self._shaped = np.zeros(self.num_envs)
+        self._length = np.zeros(self.num_envs, dtype=np.int64)
+        self._last_obs: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        if self.model is not None:
+            self._distance = self.model.distance(obs)
+        self._raw[:], self._shaped[:], self._length[:] = 0.0, 0.0, 0
+        self._last_obs = obs
+        return obs
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        rewards = rewards.astype(np.float64)
+        shaped = rewards.copy()
+        if self.model is not None:
+            reached = obs.copy()
+            for i in np.flatnonzero(dones):
+                reached[i] = infos[i]["terminal_observation"]
+            # one batch: the states reached, then the first states of the episodes that restart
+            restart = np.flatnonzero(dones)
+            distance = self.model.distance(np.concatenate([reached, obs[restart]]))
+            after = distance[: self.num_envs]
+            shaped = self.model.shape(rewards, self._distance, after)
+            self._distance = after
+            self._distance[restart] = distance[self.num_envs :]
+        self._raw += rewards
+        self._shaped += shaped
+        self._length += 1
+        for i, info in enumerate(infos):
+            info["raw_reward"] = float(rewards[i])
+            info["shaped_reward"] = float(shaped[i])
+            if dones[i]:
+                info["tdrp_episode"] = {
+                    "raw_return": float(self._raw[i]),
+                    "shaped_return": float(self._shaped[i]),
+                    "length": int(self._length[i]),
+                    "success": bool(info.get("success", False)),
+                }
+                self._raw[i] = self._shaped[i] = 0.0
+                self._length[i] = 0
+        self._last_obs = obs
+        return obs, shaped.astype(np.float32), dones, infos
+
+    def set_model(self, model: RewardModel | None) -> None:
+        """Swap the reward model (online TDRP refits it while PPO trains)."""
+        self.model = model
+        if model is not None and self._last_obs is not None:
+            self._distance = model.distance(self._last_obs)

@@ -1,0 +1,94 @@
+"""Callbacks of `tdrp train`: episode statistics (success, raw and shaped return) to the SB3
+logger, the learning-curve CSV and the progress bar."""
+
+from __future__ import annotations
+
+import csv
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+CURVE_FIELDS = ["timesteps", "episodes", "success_rate", "raw_return", "shaped_return", "length"]
+
+
+@dataclass(frozen=True)
+class TrainProgress:
+    timesteps: int
+    total: int
+    episodes: int
+    success_rate: float  # over the last 100 episodes
+    raw_return: float
+    shaped_return: float
+
+
+class EpisodeStats(BaseCallback):
+    """Reads `infos[i]["tdrp_episode"]` (from `ShapedReward`) and reports at each rollout's end."""
+
+    def __init__(
+        self,
+        curve_path: Path,
+        total: int,
+        on_progress: Callable[[TrainProgress], None] | None = None,
+        window: int = 100,
+    ):
+        super().__init__()
+        self.curve_path = curve_path
+        self.total = total
+        self.on_progress = on_progress
+        self.recent: deque[dict] = deque(maxlen=window)
+        self.episodes = 0
+
+    def _on_training_start(self) -> None:
+        if not self.curve_path.exists():
+            with open(self.curve_path, "w", newline="") as stream:
+                csv.writer(stream).writerow(CURVE_FIELDS)
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            episode = info.get("tdrp_episode")
+            if episode is not None:
+                self.recent.append(episode)
+                self.episodes += 1
+        return True
+
+    def summary(self) -> dict[str, float]:
+        if not self.recent:
+            return {"success_rate": 0.0, "raw_return": 0.0, "shaped_return": 0.0, "length": 0.0}
+        return {
+            key: float(np.mean([e[field] for e in self.recent]))
+            for key, field in (
+                ("success_rate", "success"),
+                ("raw_return", "raw_return"),
+                ("shaped_return", "shaped_return"),
+                ("length", "length"),
+            )
+        }
+
+    def _on_rollout_end(self) -> None:
+        stats = self.summary()
+        for key, value in stats.items():
+            self.logger.record(f"tdrp/{key}", value)
+        with open(self.curve_path, "a", newline="") as stream:
+            csv.writer(stream).writerow([self.num_timesteps, self.episodes, *(stats[k] for k in CURVE_FIELDS[2:])])
+        if self.on_progress is not None:
+            self.on_progress(
+                TrainProgress(
+                    self.num_timesteps,
+                    self.total,
+                    self.episodes,
+                    stats["success_rate"],
+                    stats["raw_return"],
+                    stats["shaped_return"],
+                )
+            )
+
+
+def read_curve(path: Path) -> dict[str, np.ndarray]:
+    """The learning curve a run wrote, as columns."""
+    with open(path, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    return {key: np.array([float(r[key]) for r in rows]) for key in CURVE_FIELDS}

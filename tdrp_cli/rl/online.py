@@ -1,0 +1,142 @@
+"""Online TDRP (the paper's Algorithm 1): the encoder keeps training on the policy's own recent
+episodes while PPO trains, successful final states join the goal set, and the centres are
+re-clustered; the shaped reward is swapped in place in the VecEnv wrapper.
+
+Works with an initial reward model (its encoder, lambda and raw goal states are the start) or
+without one (a fresh encoder; no shaping until the first success).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer
+from tdrp_cli.goals import fit_centres, goal_distance
+from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel
+from tdrp_cli.reward.wrapper import ShapedReward
+
+
+@dataclass(frozen=True)
+class OnlineOptions:
+    step: int = 25  # the encoder's step when it starts fresh
+    update_every: int = 4  # PPO rollouts between encoder updates
+    epochs: int = 1  # passes over the recent episodes per update
+    buffer: int = 400  # recent episodes kept
+    goal_states: int = 2000  # newest successful final states kept
+    clusters: int = 10
+    lam: float | None = None  # default: the initial model's, else lambda * d(s_0) = 0.5
+    form: str = "paper"
+
+    @classmethod
+    def from_dict(cls, values: dict) -> OnlineOptions:
+        return cls(**{k: v for k, v in values.items() if v is not None})
+
+
+class OnlineTDRP(BaseCallback):
+    def __init__(self, env: ShapedReward, initial: RewardModel | None, options: dict | None = None, seed: int = 0):
+        super().__init__()
+        self.env = env
+        self.options = OnlineOptions.from_dict(options or {})
+        self.seed = seed
+        self.initial = initial
+        self.episodes: deque[np.ndarray] = deque(maxlen=self.options.buffer)
+        self.goals: deque[np.ndarray] = deque(maxlen=self.options.goal_states)
+        if initial is not None and initial.goal_states is not None:
+            self.goals.extend(initial.goal_states.numpy())
+        self.trainer: Trainer | None = None
+        self.rollouts = 0
+        self.updates = 0
+        self._reference: float | None = None  # lambda * d(s_0) of the initial model
+        self._open: list[list[np.ndarray]] = []
+
+    def _on_training_start(self) -> None:
+        obs = self.model._last_obs  # the first states of the episodes PPO is about to run
+        self._open = [[np.array(o, np.float32)] for o in obs]
+
+    def _on_step(self) -> bool:
+        new_obs, dones, infos = self.locals["new_obs"], self.locals["dones"], self.locals["infos"]
+        for i, done in enumerate(dones):
+            if done:
+                final = np.asarray(infos[i]["terminal_observation"], np.float32)
+                self.episodes.append(np.stack([*self._open[i], final]))
+                if infos[i].get("success"):
+                    self.goals.append(final)
+                self._open[i] = [np.array(new_obs[i], np.float32)]
+            else:
+                self._open[i].append(np.array(new_obs[i], np.float32))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.rollouts += 1
+        if self.rollouts % self.options.update_every or not self.episodes:
+            return
+        self._update_encoder()
+        if self.goals:
+            self.env.set_model(self._reward_model())
+        self.updates += 1
+        self.logger.record("tdrp/online_updates", self.updates)
+        self.logger.record("tdrp/goal_states", len(self.goals))
+
+    def _packed(self) -> EpisodeStates:
+        sizes = np.array([len(e) for e in self.episodes], np.int64)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        return EpisodeStates(np.concatenate(list(self.episodes)), starts, sizes, np.arange(len(sizes)))
+
+    def _update_encoder(self) -> None:
+        data = self._packed()
+        if self.trainer is None:
+            encoder = copy.deepcopy(self.initial.encoder) if self.initial is not None else None
+            step = self.initial.step if self.initial is not None and self.initial.step else self.options.step
+            config = FitConfig(
+                step=step,
+                epochs=self.options.epochs,
+                seed=self.seed,
+                dim=encoder.config.dim if encoder else 32,
+                hidden=encoder.config.hidden if encoder else (256, 256),
+            )
+            self.trainer = Trainer(config, data, None, encoder)
+        else:
+            self.trainer.set_data(data)
+        for _ in range(self.options.epochs):
+            loss = self.trainer.train_epoch()
+        self.logger.record("tdrp/online_encoder_loss", loss)
+
+    def _reward_model(self) -> RewardModel:
+        encoder = copy.deepcopy(self.trainer.encoder).eval()  # PPO's rollouts use a frozen copy
+        states = np.stack(list(self.goals))
+        centres = fit_centres(encoder.encode(states), self.options.clusters, self.seed)
+        lam = self.options.lam
+        if lam is None:
+            # keep the shaping's scale as the encoder's distances drift: lambda * d(s_0) stays at its
+            # initial value (the initial model's, else 0.5)
+            starts = np.stack([e[0] for e in self.episodes])
+            scale = max(float(np.mean(goal_distance(encoder.encode(starts), centres))), 1e-6)
+            if self.initial is not None and self._reference is None:
+                self._reference = self.initial.lam * float(np.mean(self.initial.distance(starts)))
+            lam = (self._reference if self._reference is not None else MAZE_START_SHAPING) / scale
+        form = self.initial.form if self.initial is not None else self.options.form
+        gamma = self.initial.gamma if self.initial is not None else 0.99
+        return RewardModel(
+            encoder,
+            torch.from_numpy(centres),
+            float(lam),
+            form,
+            gamma,
+            "goal",
+            self.initial.env_spec if self.initial else "",
+            "online",
+            torch.from_numpy(states),
+            self.trainer.config.step,
+        )
+
+    def _on_training_end(self) -> None:
+        """Keep the reward model the run ended with: `tdrp train --reward-model` can reuse it."""
+        if self.env.model is not None and self.env.model is not self.initial:
+            self.env.model.save(Path(self.model.logger.dir) / "reward-online.pt")
