@@ -20,9 +20,17 @@ def evaluate_command(
     """Roll out a policy deterministically; report success rate, mean raw return and length."""
     from tdrp_cli.rl.evaluate import evaluate_policy
 
-    with progress_bar() as bar:
-        task = bar.add_task("evaluate", total=episodes)
-        result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task))
+    bar = progress_bar()
+    task = bar.add_task("evaluate", total=episodes, start=False)
+
+    def on_start() -> None:
+        bar.start()
+        bar.start_task(task)
+
+    try:
+        result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task), on_start)
+    finally:
+        bar.stop()
     if json_out:
         print_json(result.__dict__)
     else:

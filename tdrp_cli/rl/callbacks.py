@@ -4,6 +4,7 @@ logger, the learning-curve CSV and the progress bar."""
 from __future__ import annotations
 
 import csv
+import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -92,3 +93,30 @@ def read_curve(path: Path) -> dict[str, np.ndarray]:
     with open(path, newline="") as stream:
         rows = list(csv.DictReader(stream))
     return {key: np.array([float(r[key]) for r in rows]) for key in CURVE_FIELDS}
+
+
+def save_atomically(model, path: Path) -> None:
+    """SB3 zip written to a temporary name, then renamed: a kill never leaves half a checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    model.save(tmp)  # SB3 keeps a given suffix
+    os.replace(tmp, path)
+
+
+class Checkpoints(BaseCallback):
+    """Every `every` env steps, `run/checkpoints/ppo_<steps>_steps.zip`, written atomically."""
+
+    def __init__(self, directory: Path, every: int):
+        super().__init__()
+        self.directory = directory
+        self.every = every
+        self._next = every
+
+    def _on_training_start(self) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            save_atomically(self.model, self.directory / f"ppo_{self.num_timesteps}_steps.zip")
+            self._next += self.every
+        return True

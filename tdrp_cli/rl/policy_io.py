@@ -16,6 +16,8 @@ from typing import Any
 from tdrp_cli.errors import PolicyError
 
 _CONSTANT = re.compile(r"ConstantSchedule\(val=([-+0-9.eE]+)\)")
+# Rollout state SB3 saves mid-training; predicting needs none of it and `learn` rebuilds it.
+RUNTIME_STATE = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer", "ep_success_buffer")
 
 
 def _constant_schedule(entry: dict[str, Any], key: str, path: Path):
@@ -59,6 +61,8 @@ def load_ppo(path: Path, env) -> Any:
             custom[key] = ActorCriticPolicy
         elif key == "rollout_buffer_class" and "RolloutBuffer." in str(entry.get("__init__", "")):
             custom[key] = RolloutBuffer
+        elif key in RUNTIME_STATE:
+            custom[key] = None
         elif key in ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate"):
             custom[key] = _constant_schedule(entry, key, path)
         else:

@@ -22,7 +22,8 @@ from pathlib import Path
 
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError, PolicyError
-from tdrp_cli.rl.callbacks import EpisodeStats, TrainProgress
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.rl.callbacks import Checkpoints, EpisodeStats, TrainProgress, save_atomically
 from tdrp_cli.rl.presets import PPOPreset
 
 CHECKPOINTS = "checkpoints"
@@ -182,17 +183,22 @@ def train(
     config: TrainConfig,
     on_progress: Callable[[TrainProgress], None] | None = None,
     on_start: Callable[[], None] | None = None,
+    reward: RewardModel | None = None,
 ) -> TrainSummary:
-    """Run PPO as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True)."""
+    """Run PPO as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
+
+    `reward` passes a reward model object instead of `config.reward_model` (benchmarks use it for
+    distances that are not encoders, such as a maze's true shortest path).
+    """
     import time
 
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
 
-    from tdrp_cli.reward.model import RewardModel
     from tdrp_cli.reward.wrapper import ShapedReward
 
-    reward = RewardModel.load(config.reward_model) if config.reward_model else None
+    if reward is None and config.reward_model is not None:
+        reward = RewardModel.load(config.reward_model)
     probe = make_env(config.env)  # a bad spec or a mismatched reward model fails before any file is written
     obs_dim = probe.observation_space.shape[0]
     probe.close()
@@ -206,7 +212,7 @@ def train(
         None
         if reward is None
         else {
-            "path": str(config.reward_model),
+            "path": str(config.reward_model) if config.reward_model else None,
             "lambda": reward.lam,
             "form": reward.form,
             "mode": reward.mode,
@@ -223,12 +229,7 @@ def train(
         (config.run_dir / "progress.csv").rename(config.run_dir / f"progress.before-{done_steps}.csv")
     model.set_logger(configure(str(config.run_dir), ["csv", "tensorboard"]))
     stats = EpisodeStats(config.run_dir / "curve.csv", config.timesteps, on_progress)
-    callbacks = [
-        stats,
-        CheckpointCallback(
-            max(config.checkpoint_every // config.ppo.num_envs, 1), str(config.run_dir / CHECKPOINTS), name_prefix="ppo"
-        ),
-    ]
+    callbacks = [stats, Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every)]
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
@@ -245,13 +246,13 @@ def train(
         )
     except KeyboardInterrupt:
         interrupted = True
-        model.save(config.run_dir / CHECKPOINTS / f"ppo_{model.num_timesteps}_steps.zip")
+        save_atomically(model, config.run_dir / CHECKPOINTS / f"ppo_{model.num_timesteps}_steps.zip")
     finally:
         env.close()
     seconds = time.perf_counter() - started
     policy = config.run_dir / POLICY
     if not interrupted:
-        model.save(policy)
+        save_atomically(model, policy)
     summary = stats.summary()
     result = TrainSummary(
         config.run_dir,

@@ -1,0 +1,166 @@
+"""Shaping comparison on maze:medium (fixed start, sparse reward), several seeds, in one run:
+raw PPO; Euclidean shaping (identity encoder, same formula); TDRP reward, paper and potential
+forms; and a reference arm shaped with the maze's true shortest-path distance. Prints success at
+50k/100k/300k steps and the steps to first reach 80%, writes a PNG of success against steps, and
+times `train` with the reward model against without (same steps, same dynamics: lambda = 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from tdrp_cli.data.reader import load_dataset  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
+from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
+from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
+from tdrp_cli.envs.maze_truth import FreeSpaceGrid  # noqa: E402
+from tdrp_cli.goals import make_goals  # noqa: E402
+from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel, preset_lambda  # noqa: E402
+from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
+from tdrp_cli.rl.presets import MAZE  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "out" / "shaping"
+ENV = "maze:medium"
+
+
+class TrueDistance:
+    """Duck-types RewardModel with the maze's true shortest-path distance (x-y of the obs)."""
+
+    def __init__(self, layout: MazeLayout, obs_dim: int, start_xy: np.ndarray):
+        self.grid = FreeSpaceGrid(layout, per_cell=20)
+        self.obs_dim = obs_dim
+        self.lam = MAZE_START_SHAPING / float(self._lookup(start_xy[None])[0])
+        self.form, self.mode, self.gamma, self.env_spec = "paper", "goal", 0.99, ENV
+
+    def _lookup(self, xy: np.ndarray) -> np.ndarray:
+        nearest = np.argmin(((xy[:, None, :] - self.grid.xy[None]) ** 2).sum(-1), axis=1)
+        return self.grid.geodesic[nearest]
+
+    def distance(self, obs: np.ndarray) -> np.ndarray:
+        return self._lookup(np.asarray(obs)[:, :2])  # achieved_goal = x, y
+
+    def shape(self, rewards, before, after):
+        return rewards - self.lam * after
+
+
+@dataclass
+class Arm:
+    name: str
+    reward: object | None
+
+
+def identity_encoder(data) -> Encoder:
+    encoder = Encoder(EncoderConfig(data.obs.shape[1], kind="identity"))
+    states = np.concatenate([data.obs, data.final_obs])
+    encoder.set_normaliser(states.mean(0), states.std(0))
+    return encoder
+
+
+def reward_model(encoder: Encoder, data, form: str) -> RewardModel:
+    goals = make_goals(encoder, data)
+    return RewardModel(encoder, torch.from_numpy(goals.centres), preset_lambda("maze", goals.start_distance), form,
+                       0.99, "goal", ENV, "maze")
+
+
+def arms(step: int) -> list[Arm]:
+    data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
+    tdrp = fit_encoder(data, FitConfig(step=step, epochs=20, val_frac=0.0)).encoder
+    layout = MazeLayout.load("medium")
+    start = layout.cell_center(layout.start_cells[0])
+    return [Arm("raw PPO", None), Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper")),
+            Arm(f"TDRP step {step}, paper form", reward_model(tdrp, data, "paper")),
+            Arm(f"TDRP step {step}, potential form", reward_model(tdrp, data, "potential")),
+            Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start))]
+
+
+def run(arm: Arm, seed: int, steps: int, tag: str) -> tuple[dict, float]:
+    run_dir = OUT / f"{tag}-seed{seed}"
+    if (run_dir / "summary.json").exists():
+        return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
+    config = TrainConfig(env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
+                         checkpoint_every=steps)
+    summary = train(config, reward=arm.reward)
+    return read_curve(run_dir / "curve.csv"), summary.seconds
+
+
+def at(curve: dict, step: int) -> float:
+    index = np.searchsorted(curve["timesteps"], step)
+    return float(curve["success_rate"][min(index, len(curve["timesteps"]) - 1)])
+
+
+def first_reach(curve: dict, level: float = 0.8) -> float:
+    hit = np.flatnonzero(curve["success_rate"] >= level)
+    return float(curve["timesteps"][hit[0]]) if len(hit) else float("nan")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--encoder-step", type=int, default=25)
+    args = parser.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
+    print(f"{ENV}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
+          "training episodes")
+    print(f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'to 80%':>18s}")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    timing = {}
+    for arm in arms(args.encoder_step):
+        tag = arm.name.split(",")[0].replace(" ", "-").lower() + ("-" + arm.name.split(", ")[1].split()[0]
+                                                                    if ", " in arm.name else "")
+        curves, seconds = zip(*(run(arm, seed, args.steps, tag) for seed in range(args.seeds)), strict=True)
+        timing[arm.name] = float(np.mean(seconds))
+        cells = [f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves)
+                 for m in marks]
+        reach = [first_reach(c) for c in curves]
+        print(f"{arm.name:34s}" + "".join(f"{c:>16s}" for c in cells)
+              + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}")
+        grid = np.linspace(0, args.steps, 120)
+        ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in curves])
+        ax.plot(grid, ys.mean(0), label=arm.name)
+        ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate (last 100 episodes)")
+    ax.set_title(f"{ENV}: PPO with shaped rewards ({args.seeds} seeds; band: min to max)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "success.png", dpi=130)
+    print(f"wrote {OUT / 'success.png'}")
+    overhead(args.steps // 3)
+
+
+def overhead(steps: int) -> None:
+    """Wall time of the same run with a TDRP reward model at lambda = 0 (same dynamics as raw)."""
+    data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
+    encoder = fit_encoder(data, FitConfig(step=25, epochs=1, val_frac=0.0)).encoder
+    silent = reward_model(encoder, data, "paper")
+    silent.lam = 0.0
+    times = {}
+    for name, model in (("without", None), ("with", silent), ("without ", None), ("with ", silent)):
+        run_dir = OUT / f"overhead-{name.strip()}-{time.time_ns()}"
+        started = time.perf_counter()
+        train(TrainConfig(env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=0,
+                          checkpoint_every=steps), reward=model)
+        times.setdefault(name.strip(), []).append(time.perf_counter() - started)
+    without, with_model = min(times["without"]), min(times["with"])
+    print(f"train wall time, {steps:,} steps, best of 2: without reward model {without:.1f} s, with (lambda 0) "
+          f"{with_model:.1f} s, ratio {with_model / without:.3f}x (goal <= 1.10x)")
+
+
+if __name__ == "__main__":
+    main()

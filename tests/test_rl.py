@@ -1,0 +1,213 @@
+"""goals, shape, train, evaluate: the shaped-reward half of the pipeline, as real commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import torch
+from conftest import run_tdrp, tdrp_command
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.envs import make_env
+from tdrp_cli.errors import OptionError
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.wrapper import ShapedReward
+
+ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
+TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "2", "--net-arch", "32,32"]
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory, tiny_dataset):
+    """encoder, goals and reward model files made from the tiny dataset by the real commands."""
+    out = tmp_path_factory.mktemp("models")
+    assert run_tdrp("fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--step", "10", "--epochs", "2",
+                    "--hidden", "32", "--dim", "8").code == 0
+    result = run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "4", "--json")
+    assert result.code == 0, result.stderr
+    assert result.json()["centres"] == 4 and result.json()["states"] == 6
+    result = run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt", "--json")
+    assert result.code == 0, result.stderr
+    return out
+
+
+def test_goals_from_initial_and_more_clusters_than_states(models, tiny_dataset, tmp_path):
+    result = run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "g.pt", "--from", "initial",
+                      "--clusters", "50", "--json")
+    assert result.code == 0, result.stderr
+    assert result.json()["centres"] == 6 and result.json()["mode"] == "chain"  # one per distinct state
+
+
+def test_goals_need_a_successful_episode(models, tmp_path):
+    failures = tmp_path / "fail.mcap"
+    assert run_tdrp("collect", ENV, "--episodes", "2", "--max-steps", "5", "-o", failures).code == 0
+    result = run_tdrp("goals", models / "enc.pt", failures, "-o", tmp_path / "g.pt")
+    assert result.code == 2 and "no successful episode" in result.error_line()
+    assert not (tmp_path / "g.pt").exists()
+
+
+def test_reward_model_file_and_maze_preset(models, tiny_dataset):
+    payload = torch.load(models / "reward.pt", weights_only=True)
+    assert payload["format"] == "tdrp.reward" and payload["obs_dim"] == 10 and payload["form"] == "paper"
+    assert payload["env_spec"] == "maze:umaze?start=random&distractors=2" and payload["preset"] == "maze"
+    goals = torch.load(models / "goals.pt", weights_only=True)
+    assert payload["lambda"] == pytest.approx(0.5 / goals["start_distance"])  # lambda * d(s_0) = 0.5
+    model = RewardModel.load(models / "reward.pt")
+    data = load_dataset(tiny_dataset)
+    states = data.episode_states(0)
+    d = model.distance(states)
+    rewards = data.rewards[data.episode_slice(0)].astype(np.float64)
+    assert np.allclose(model.shape(rewards, d[:-1], d[1:]), rewards - model.lam * d[1:])
+
+
+def test_explain_and_potential_form_telescopes(models, tiny_dataset, tmp_path):
+    result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "p.pt", "--form",
+                      "potential", "--gamma", "1", "--lambda", "0.3")
+    assert result.code == 0, result.stderr
+    rows = run_tdrp("shape", "--explain", tmp_path / "p.pt", tiny_dataset, "--json").json()["episodes"]
+    assert len(rows) == 5
+    for row in rows:  # with gamma 1 the shaping sums to lambda * (d(s_0) - d(s_T))
+        expected = row["raw_return"] + 0.3 * (row["start_distance"] - row["final_distance"])
+        assert row["shaped_return"] == pytest.approx(expected, rel=1e-5)
+    text = run_tdrp("shape", "--explain", models / "reward.pt", tiny_dataset)
+    assert text.code == 0 and "raw return" in text.stdout and len(text.stdout.splitlines()) == 6
+
+
+@pytest.mark.parametrize("args,problem", [
+    (["--lambda", "0.1", "--preset", "Door"], "not both"),
+    (["--preset", "Nope"], "unknown preset"),
+    (["--form", "cubic"], "--form"),
+    (["--lambda", "-1"], "--lambda must be >= 0"),
+])
+def test_bad_shape_options(models, tmp_path, args, problem):
+    result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "r.pt", *args)
+    assert result.code == 2 and problem in result.error_line()
+    assert not (tmp_path / "r.pt").exists()
+
+
+def test_shape_refuses_goals_of_another_encoder(models, tiny_dataset, tmp_path):
+    assert run_tdrp("fit-encoder", tiny_dataset, "-o", tmp_path / "other.pt", "--step", "10", "--epochs", "1",
+                    "--hidden", "32", "--dim", "8", "--seed", "9").code == 0
+    result = run_tdrp("shape", tmp_path / "other.pt", models / "goals.pt", "-o", tmp_path / "r.pt")
+    assert result.code == 2 and "another encoder" in result.error_line()
+
+
+def test_preset_door_is_the_papers(models, tmp_path):
+    result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "r.pt", "--preset", "Door",
+                      "--json")
+    assert result.code == 0 and result.json()["lambda"] == 0.05
+
+
+def test_wrapper_batches_and_uses_the_terminal_state(models):
+    model = RewardModel.load(models / "reward.pt")
+    venv = DummyVecEnv([lambda: make_env(f"{ENV}&max_steps=7") for _ in range(3)])
+    venv.seed(0)
+    env = ShapedReward(venv, model)
+    obs = env.reset()
+    before = model.distance(obs)
+    seen_done = False
+    for _ in range(8):
+        actions = np.stack([venv.action_space.sample() for _ in range(3)])
+        new_obs, shaped, dones, infos = env.step(actions)
+        reached = np.stack([info["terminal_observation"] if done else o
+                            for o, done, info in zip(new_obs, dones, infos, strict=True)])
+        after = model.distance(reached)
+        assert np.allclose(shaped, [i["raw_reward"] for i in infos] - model.lam * after, atol=1e-5)
+        assert np.allclose(shaped, [i["shaped_reward"] for i in infos], atol=1e-5)
+        if dones.any():
+            seen_done = True
+            assert all("tdrp_episode" in infos[i] for i in np.flatnonzero(dones))
+        before = np.where(dones, model.distance(new_obs), after)
+    assert seen_done and before.shape == (3,)
+    with pytest.raises(OptionError, match="10-d observations"):
+        ShapedReward(DummyVecEnv([lambda: make_env("maze:umaze")]), model)
+
+
+def test_train_writes_a_complete_run_directory(models, tmp_path):
+    run = tmp_path / "run"
+    result = run_tdrp("train", ENV, "-o", run, "--reward-model", models / "reward.pt", "--timesteps", "1024",
+                      "--checkpoint-every", "512", *TINY_PPO, "--json")
+    assert result.code == 0, result.stderr
+    summary = result.json()
+    assert summary["timesteps"] == 1024 and summary["shaped_return"] < summary["raw_return"]
+    config = json.loads((run / "config.json").read_text())
+    assert config["reward"]["lambda"] > 0 and config["ppo"]["n_steps"] == 64 and config["preset"] == "maze"
+    assert (run / "command.txt").read_text().startswith("tdrp train")
+    assert "stable-baselines3" in json.loads((run / "versions.json").read_text())
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["ppo_1024_steps.zip", "ppo_512_steps.zip"]
+    assert list(run.glob("events.out.tfevents*"))
+    header = (run / "progress.csv").read_text().splitlines()[0]
+    assert "tdrp/success_rate" in header and "tdrp/shaped_return" in header and "tdrp/raw_return" in header
+    assert PPO.load(run / "policy.zip").num_timesteps == 1024  # plain SB3 loads it
+    evaluation = run_tdrp("evaluate", ENV, run / "policy.zip", "--episodes", "2", "--json")
+    assert evaluation.code == 0, evaluation.stderr
+    assert set(evaluation.json()) == {"episodes", "success_rate", "mean_return", "mean_length"}
+    again = run_tdrp("train", ENV, "-o", run, "--timesteps", "1024")
+    assert again.code == 2 and "already holds files" in again.error_line()
+
+
+def test_resume_after_kill_9(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", ENV, "-o", str(run), "--timesteps", "20000", "--checkpoint-every", "1024", *TINY_PPO]
+    proc = subprocess.Popen([*tdrp_command(), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((run / "checkpoints").glob("*.zip"))) < 2:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not (run / "policy.zip").exists()
+    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "4096", "--checkpoint-every", "1024", *TINY_PPO,
+                      "--resume", "--json")
+    assert result.code == 0, result.stderr
+    assert result.json()["timesteps"] == 4096 and PPO.load(run / "policy.zip").num_timesteps == 4096
+    curve = np.loadtxt(run / "curve.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert curve[-1, 0] == 4096 and len(list(run.glob("config.resume-*.json"))) == 1
+
+
+def test_train_refuses_a_reward_model_of_another_env(models, tmp_path):
+    result = run_tdrp("train", "maze:umaze", "-o", tmp_path / "run", "--reward-model", models / "reward.pt")
+    assert result.code == 2 and "10-d observations" in result.error_line()
+    assert not (tmp_path / "run").exists()
+
+
+def test_online_and_skill_chaining(models, tiny_dataset, tmp_path):
+    first = tmp_path / "first"
+    result = run_tdrp("train", ENV, "-o", first, "--timesteps", "1024", "--online", *TINY_PPO, "--json")
+    assert result.code == 0, result.stderr
+    assert "tdrp/online_updates" in (first / "progress.csv").read_text().splitlines()[0]
+    assert run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "chain.pt", "--from", "initial").code == 0
+    assert run_tdrp("shape", models / "enc.pt", tmp_path / "chain.pt", "-o", tmp_path / "chain-reward.pt").code == 0
+    second = tmp_path / "second"
+    result = run_tdrp("train", ENV, "-o", second, "--timesteps", "512", "--init-policy", first / "policy.zip",
+                      "--reward-model", tmp_path / "chain-reward.pt", *TINY_PPO, "--json")
+    assert result.code == 0, result.stderr
+    config = json.loads((second / "config.json").read_text())
+    assert config["init_policy"].endswith("policy.zip") and config["reward"]["mode"] == "chain"
+    wrong = run_tdrp("train", ENV, "-o", tmp_path / "third", "--timesteps", "512", "--init-policy",
+                     first / "policy.zip", *TINY_PPO[:-1], "64,64")
+    assert wrong.code == 2 and "does not match --net-arch" in wrong.error_line()
+
+
+@pytest.mark.parametrize("args,problem", [
+    (["--timesteps", "0"], "--timesteps must be >= 1"),
+    (["--preset", "fast"], "unknown PPO preset"),
+    (["--lr", "-1"], "--lr must be > 0"),
+    (["--vec-env", "threads"], "--vec-env"),
+])
+def test_bad_train_options(tmp_path, args, problem):
+    result = run_tdrp("train", "maze:umaze", "-o", tmp_path / "run", *args)
+    assert result.code == 2 and problem in result.error_line()
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluate_errors(tmp_path):
+    result = run_tdrp("evaluate", "maze:umaze", tmp_path / "none.zip")
+    assert result.code == 2 and "no such policy file" in result.error_line()
