@@ -28,12 +28,18 @@ def evaluate_policy(
     episodes: int = 20,
     seed: int = 10_000,
     on_episode: Callable[[bool], None] | None = None,
+    on_start: Callable[[], None] | None = None,
 ) -> Evaluation:
-    """Roll out `episodes` episodes; episode i is seeded from (seed, i), as `collect` does."""
+    """Roll out `episodes` episodes; episode i is seeded from (seed, i), as `collect` does.
+
+    `on_start` runs once the env and the policy are known to be good.
+    """
     if episodes < 1:
         raise OptionError(f"--episodes must be >= 1, got {episodes}")
     env = make_env(env_spec)
     policy = PPOPolicy(policy_path, env)
+    if on_start is not None:
+        on_start()
     success, returns, lengths = [], [], []
     for i in range(episodes):
         record = rollout(env, policy, i, episode_seed(seed, i))
