@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO := demo
 
-.PHONY: install demo test test-slow bench lint datasets clean
+.PHONY: install demo test test-slow bench bench-research lint datasets clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -17,11 +17,23 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The whole pipeline on the embedded maze, a few minutes on 2 cores; figures land in demo/.
 demo: $(STAMP)
-	mkdir -p $(DEMO)
-	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 100 --num-envs 2 --seed 1 -o $(DEMO)/expert --force
+	rm -rf $(DEMO) && mkdir -p $(DEMO)
+	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 200 --num-envs 2 --seed 0 -o $(DEMO)/expert
+	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 50 --seed 1000 -o $(DEMO)/held-out.mcap
 	$(BIN)/tdrp info $(DEMO)/expert
-	$(BIN)/tdrp info datasets/maze-medium-expert.mcap
+	$(BIN)/tdrp fit-encoder $(DEMO)/expert --step 25 --epochs 20 -o $(DEMO)/encoder.pt
+	$(BIN)/tdrp eval-encoder $(DEMO)/encoder.pt $(DEMO)/held-out.mcap --env maze:medium
+	$(BIN)/tdrp viz --landscape $(DEMO)/encoder.pt $(DEMO)/held-out.mcap --env maze:medium -o $(DEMO)/landscape.png
+	$(BIN)/tdrp goals $(DEMO)/encoder.pt $(DEMO)/expert -o $(DEMO)/goals.pt
+	$(BIN)/tdrp shape $(DEMO)/encoder.pt $(DEMO)/goals.pt -o $(DEMO)/reward.pt
+	$(BIN)/tdrp shape --explain $(DEMO)/reward.pt $(DEMO)/held-out.mcap
+	$(BIN)/tdrp train maze:medium --timesteps 100000 -o $(DEMO)/raw-ppo
+	$(BIN)/tdrp train maze:medium --timesteps 100000 --reward-model $(DEMO)/reward.pt -o $(DEMO)/tdrp-ppo
+	$(BIN)/tdrp evaluate maze:medium $(DEMO)/raw-ppo/policy.zip --episodes 20
+	$(BIN)/tdrp evaluate maze:medium $(DEMO)/tdrp-ppo/policy.zip --episodes 20
+	$(BIN)/tdrp curves $(DEMO)/raw-ppo $(DEMO)/tdrp-ppo --title 'maze:medium, sparse reward' -o $(DEMO)/success.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
@@ -32,6 +44,11 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_data.py
 	$(BIN)/python bench/bench_encoder.py
+
+# Long: distance quality at several steps (minutes) and the PPO shaping comparison (about an hour).
+bench-research: $(STAMP)
+	$(BIN)/python bench/bench_distance.py
+	$(BIN)/python bench/bench_shaping.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check tdrp_cli tests bench

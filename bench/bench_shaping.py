@@ -71,8 +71,16 @@ def identity_encoder(data) -> Encoder:
 
 def reward_model(encoder: Encoder, data, form: str) -> RewardModel:
     goals = make_goals(encoder, data)
-    return RewardModel(encoder, torch.from_numpy(goals.centres), preset_lambda("maze", goals.start_distance), form,
-                       0.99, "goal", ENV, "maze")
+    return RewardModel(
+        encoder,
+        torch.from_numpy(goals.centres),
+        preset_lambda("maze", goals.start_distance),
+        form,
+        0.99,
+        "goal",
+        ENV,
+        "maze",
+    )
 
 
 def arms(step: int) -> list[Arm]:
@@ -80,18 +88,22 @@ def arms(step: int) -> list[Arm]:
     tdrp = fit_encoder(data, FitConfig(step=step, epochs=20, val_frac=0.0)).encoder
     layout = MazeLayout.load("medium")
     start = layout.cell_center(layout.start_cells[0])
-    return [Arm("raw PPO", None), Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper")),
-            Arm(f"TDRP step {step}, paper form", reward_model(tdrp, data, "paper")),
-            Arm(f"TDRP step {step}, potential form", reward_model(tdrp, data, "potential")),
-            Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start))]
+    return [
+        Arm("raw PPO", None),
+        Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper")),
+        Arm(f"TDRP step {step}, paper form", reward_model(tdrp, data, "paper")),
+        Arm(f"TDRP step {step}, potential form", reward_model(tdrp, data, "potential")),
+        Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start)),
+    ]
 
 
 def run(arm: Arm, seed: int, steps: int, tag: str) -> tuple[dict, float]:
     run_dir = OUT / f"{tag}-seed{seed}"
     if (run_dir / "summary.json").exists():
         return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
-    config = TrainConfig(env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
-                         checkpoint_every=steps)
+    config = TrainConfig(
+        env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed, checkpoint_every=steps
+    )
     summary = train(config, reward=arm.reward)
     return read_curve(run_dir / "curve.csv"), summary.seconds
 
@@ -101,8 +113,9 @@ def at(curve: dict, step: int) -> float:
     return float(curve["success_rate"][min(index, len(curve["timesteps"]) - 1)])
 
 
-def first_reach(curve: dict, level: float = 0.8) -> float:
-    hit = np.flatnonzero(curve["success_rate"] >= level)
+def first_reach(curve: dict, level: float = 0.8, min_episodes: int = 20) -> float:
+    """Env steps at which the success rate first reaches `level`, once it rests on enough episodes."""
+    hit = np.flatnonzero((curve["success_rate"] >= level) & (curve["episodes"] >= min_episodes))
     return float(curve["timesteps"][hit[0]]) if len(hit) else float("nan")
 
 
@@ -114,21 +127,28 @@ def main() -> None:
     args = parser.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
-    print(f"{ENV}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
-          "training episodes")
+    print(
+        f"{ENV}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
+        "training episodes"
+    )
     print(f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'to 80%':>18s}")
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
     for arm in arms(args.encoder_step):
-        tag = arm.name.split(",")[0].replace(" ", "-").lower() + ("-" + arm.name.split(", ")[1].split()[0]
-                                                                    if ", " in arm.name else "")
+        tag = arm.name.split(",")[0].replace(" ", "-").lower() + (
+            "-" + arm.name.split(", ")[1].split()[0] if ", " in arm.name else ""
+        )
         curves, seconds = zip(*(run(arm, seed, args.steps, tag) for seed in range(args.seeds)), strict=True)
         timing[arm.name] = float(np.mean(seconds))
-        cells = [f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves)
-                 for m in marks]
+        cells = [
+            f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves) for m in marks
+        ]
         reach = [first_reach(c) for c in curves]
-        print(f"{arm.name:34s}" + "".join(f"{c:>16s}" for c in cells)
-              + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}")
+        print(
+            f"{arm.name:34s}"
+            + "".join(f"{c:>16s}" for c in cells)
+            + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}"
+        )
         grid = np.linspace(0, args.steps, 120)
         ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in curves])
         ax.plot(grid, ys.mean(0), label=arm.name)
@@ -154,12 +174,18 @@ def overhead(steps: int) -> None:
     for name, model in (("without", None), ("with", silent), ("without ", None), ("with ", silent)):
         run_dir = OUT / f"overhead-{name.strip()}-{time.time_ns()}"
         started = time.perf_counter()
-        train(TrainConfig(env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=0,
-                          checkpoint_every=steps), reward=model)
+        train(
+            TrainConfig(
+                env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=0, checkpoint_every=steps
+            ),
+            reward=model,
+        )
         times.setdefault(name.strip(), []).append(time.perf_counter() - started)
     without, with_model = min(times["without"]), min(times["with"])
-    print(f"train wall time, {steps:,} steps, best of 2: without reward model {without:.1f} s, with (lambda 0) "
-          f"{with_model:.1f} s, ratio {with_model / without:.3f}x (goal <= 1.10x)")
+    print(
+        f"train wall time, {steps:,} steps, best of 2: without reward model {without:.1f} s, with (lambda 0) "
+        f"{with_model:.1f} s, ratio {with_model / without:.3f}x (goal <= 1.10x)"
+    )
 
 
 if __name__ == "__main__":

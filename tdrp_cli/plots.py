@@ -123,3 +123,20 @@ def plot_embeddings(panels: Sequence[Scatter], path: Path, suptitle: str = "") -
         fig.suptitle(suptitle, fontsize=11)
     fig.savefig(path, dpi=130, bbox_inches="tight")
     plt.close(fig)
+
+
+def plot_curves(curves: Sequence[tuple[str, dict[str, np.ndarray]]], path: Path, title: str = "") -> None:
+    """Success rate (over the last 100 training episodes) against env steps, one line per run."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, curve in curves:
+        ax.plot(curve["timesteps"], curve["success_rate"], label=label, linewidth=1.8)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate (last 100 episodes)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -29,8 +29,23 @@ TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epo
 def models(tmp_path_factory, tiny_dataset):
     """encoder, goals and reward model files made from the tiny dataset by the real commands."""
     out = tmp_path_factory.mktemp("models")
-    assert run_tdrp("fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--step", "10", "--epochs", "2",
-                    "--hidden", "32", "--dim", "8").code == 0
+    assert (
+        run_tdrp(
+            "fit-encoder",
+            tiny_dataset,
+            "-o",
+            out / "enc.pt",
+            "--step",
+            "10",
+            "--epochs",
+            "2",
+            "--hidden",
+            "32",
+            "--dim",
+            "8",
+        ).code
+        == 0
+    )
     result = run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "4", "--json")
     assert result.code == 0, result.stderr
     assert result.json()["centres"] == 4 and result.json()["states"] == 6
@@ -40,8 +55,18 @@ def models(tmp_path_factory, tiny_dataset):
 
 
 def test_goals_from_initial_and_more_clusters_than_states(models, tiny_dataset, tmp_path):
-    result = run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "g.pt", "--from", "initial",
-                      "--clusters", "50", "--json")
+    result = run_tdrp(
+        "goals",
+        models / "enc.pt",
+        tiny_dataset,
+        "-o",
+        tmp_path / "g.pt",
+        "--from",
+        "initial",
+        "--clusters",
+        "50",
+        "--json",
+    )
     assert result.code == 0, result.stderr
     assert result.json()["centres"] == 6 and result.json()["mode"] == "chain"  # one per distinct state
 
@@ -69,8 +94,19 @@ def test_reward_model_file_and_maze_preset(models, tiny_dataset):
 
 
 def test_explain_and_potential_form_telescopes(models, tiny_dataset, tmp_path):
-    result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "p.pt", "--form",
-                      "potential", "--gamma", "1", "--lambda", "0.3")
+    result = run_tdrp(
+        "shape",
+        models / "enc.pt",
+        models / "goals.pt",
+        "-o",
+        tmp_path / "p.pt",
+        "--form",
+        "potential",
+        "--gamma",
+        "1",
+        "--lambda",
+        "0.3",
+    )
     assert result.code == 0, result.stderr
     rows = run_tdrp("shape", "--explain", tmp_path / "p.pt", tiny_dataset, "--json").json()["episodes"]
     assert len(rows) == 5
@@ -81,12 +117,15 @@ def test_explain_and_potential_form_telescopes(models, tiny_dataset, tmp_path):
     assert text.code == 0 and "raw return" in text.stdout and len(text.stdout.splitlines()) == 6
 
 
-@pytest.mark.parametrize("args,problem", [
-    (["--lambda", "0.1", "--preset", "Door"], "not both"),
-    (["--preset", "Nope"], "unknown preset"),
-    (["--form", "cubic"], "--form"),
-    (["--lambda", "-1"], "--lambda must be >= 0"),
-])
+@pytest.mark.parametrize(
+    "args,problem",
+    [
+        (["--lambda", "0.1", "--preset", "Door"], "not both"),
+        (["--preset", "Nope"], "unknown preset"),
+        (["--form", "cubic"], "--form"),
+        (["--lambda", "-1"], "--lambda must be >= 0"),
+    ],
+)
 def test_bad_shape_options(models, tmp_path, args, problem):
     result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "r.pt", *args)
     assert result.code == 2 and problem in result.error_line()
@@ -94,15 +133,33 @@ def test_bad_shape_options(models, tmp_path, args, problem):
 
 
 def test_shape_refuses_goals_of_another_encoder(models, tiny_dataset, tmp_path):
-    assert run_tdrp("fit-encoder", tiny_dataset, "-o", tmp_path / "other.pt", "--step", "10", "--epochs", "1",
-                    "--hidden", "32", "--dim", "8", "--seed", "9").code == 0
+    assert (
+        run_tdrp(
+            "fit-encoder",
+            tiny_dataset,
+            "-o",
+            tmp_path / "other.pt",
+            "--step",
+            "10",
+            "--epochs",
+            "1",
+            "--hidden",
+            "32",
+            "--dim",
+            "8",
+            "--seed",
+            "9",
+        ).code
+        == 0
+    )
     result = run_tdrp("shape", tmp_path / "other.pt", models / "goals.pt", "-o", tmp_path / "r.pt")
     assert result.code == 2 and "another encoder" in result.error_line()
 
 
 def test_preset_door_is_the_papers(models, tmp_path):
-    result = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "r.pt", "--preset", "Door",
-                      "--json")
+    result = run_tdrp(
+        "shape", models / "enc.pt", models / "goals.pt", "-o", tmp_path / "r.pt", "--preset", "Door", "--json"
+    )
     assert result.code == 0 and result.json()["lambda"] == 0.05
 
 
@@ -117,8 +174,9 @@ def test_wrapper_batches_and_uses_the_terminal_state(models):
     for _ in range(8):
         actions = np.stack([venv.action_space.sample() for _ in range(3)])
         new_obs, shaped, dones, infos = env.step(actions)
-        reached = np.stack([info["terminal_observation"] if done else o
-                            for o, done, info in zip(new_obs, dones, infos, strict=True)])
+        reached = np.stack(
+            [info["terminal_observation"] if done else o for o, done, info in zip(new_obs, dones, infos, strict=True)]
+        )
         after = model.distance(reached)
         assert np.allclose(shaped, [i["raw_reward"] for i in infos] - model.lam * after, atol=1e-5)
         assert np.allclose(shaped, [i["shaped_reward"] for i in infos], atol=1e-5)
@@ -133,8 +191,20 @@ def test_wrapper_batches_and_uses_the_terminal_state(models):
 
 def test_train_writes_a_complete_run_directory(models, tmp_path):
     run = tmp_path / "run"
-    result = run_tdrp("train", ENV, "-o", run, "--reward-model", models / "reward.pt", "--timesteps", "1024",
-                      "--checkpoint-every", "512", *TINY_PPO, "--json")
+    result = run_tdrp(
+        "train",
+        ENV,
+        "-o",
+        run,
+        "--reward-model",
+        models / "reward.pt",
+        "--timesteps",
+        "1024",
+        "--checkpoint-every",
+        "512",
+        *TINY_PPO,
+        "--json",
+    )
     assert result.code == 0, result.stderr
     summary = result.json()
     assert summary["timesteps"] == 1024 and summary["shaped_return"] < summary["raw_return"]
@@ -164,8 +234,9 @@ def test_resume_after_kill_9(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     assert not (run / "policy.zip").exists()
-    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "4096", "--checkpoint-every", "1024", *TINY_PPO,
-                      "--resume", "--json")
+    result = run_tdrp(
+        "train", ENV, "-o", run, "--timesteps", "4096", "--checkpoint-every", "1024", *TINY_PPO, "--resume", "--json"
+    )
     assert result.code == 0, result.stderr
     assert result.json()["timesteps"] == 4096 and PPO.load(run / "policy.zip").num_timesteps == 4096
     curve = np.loadtxt(run / "curve.csv", delimiter=",", skiprows=1, ndmin=2)
@@ -183,25 +254,52 @@ def test_online_and_skill_chaining(models, tiny_dataset, tmp_path):
     result = run_tdrp("train", ENV, "-o", first, "--timesteps", "1024", "--online", *TINY_PPO, "--json")
     assert result.code == 0, result.stderr
     assert "tdrp/online_updates" in (first / "progress.csv").read_text().splitlines()[0]
-    assert run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "chain.pt", "--from", "initial").code == 0
+    assert (
+        run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "chain.pt", "--from", "initial").code == 0
+    )
     assert run_tdrp("shape", models / "enc.pt", tmp_path / "chain.pt", "-o", tmp_path / "chain-reward.pt").code == 0
     second = tmp_path / "second"
-    result = run_tdrp("train", ENV, "-o", second, "--timesteps", "512", "--init-policy", first / "policy.zip",
-                      "--reward-model", tmp_path / "chain-reward.pt", *TINY_PPO, "--json")
+    result = run_tdrp(
+        "train",
+        ENV,
+        "-o",
+        second,
+        "--timesteps",
+        "512",
+        "--init-policy",
+        first / "policy.zip",
+        "--reward-model",
+        tmp_path / "chain-reward.pt",
+        *TINY_PPO,
+        "--json",
+    )
     assert result.code == 0, result.stderr
     config = json.loads((second / "config.json").read_text())
     assert config["init_policy"].endswith("policy.zip") and config["reward"]["mode"] == "chain"
-    wrong = run_tdrp("train", ENV, "-o", tmp_path / "third", "--timesteps", "512", "--init-policy",
-                     first / "policy.zip", *TINY_PPO[:-1], "64,64")
+    wrong = run_tdrp(
+        "train",
+        ENV,
+        "-o",
+        tmp_path / "third",
+        "--timesteps",
+        "512",
+        "--init-policy",
+        first / "policy.zip",
+        *TINY_PPO[:-1],
+        "64,64",
+    )
     assert wrong.code == 2 and "does not match --net-arch" in wrong.error_line()
 
 
-@pytest.mark.parametrize("args,problem", [
-    (["--timesteps", "0"], "--timesteps must be >= 1"),
-    (["--preset", "fast"], "unknown PPO preset"),
-    (["--lr", "-1"], "--lr must be > 0"),
-    (["--vec-env", "threads"], "--vec-env"),
-])
+@pytest.mark.parametrize(
+    "args,problem",
+    [
+        (["--timesteps", "0"], "--timesteps must be >= 1"),
+        (["--preset", "fast"], "unknown PPO preset"),
+        (["--lr", "-1"], "--lr must be > 0"),
+        (["--vec-env", "threads"], "--vec-env"),
+    ],
+)
 def test_bad_train_options(tmp_path, args, problem):
     result = run_tdrp("train", "maze:umaze", "-o", tmp_path / "run", *args)
     assert result.code == 2 and problem in result.error_line()
@@ -211,3 +309,13 @@ def test_bad_train_options(tmp_path, args, problem):
 def test_evaluate_errors(tmp_path):
     result = run_tdrp("evaluate", "maze:umaze", tmp_path / "none.zip")
     assert result.code == 2 and "no such policy file" in result.error_line()
+
+
+def test_curves_plots_runs(tmp_path):
+    run = tmp_path / "run"
+    assert run_tdrp("train", "maze:umaze", "-o", run, "--timesteps", "256", *TINY_PPO).code == 0
+    result = run_tdrp("curves", run, "-o", tmp_path / "c.png", "--title", "t")
+    assert result.code == 0, result.stderr
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = run_tdrp("curves", tmp_path, "-o", tmp_path / "d.png")
+    assert bad.code == 2 and "no curve.csv" in bad.error_line()

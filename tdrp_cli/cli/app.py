@@ -7,7 +7,19 @@ from typing import Annotated
 import typer
 
 from tdrp_cli import __version__
-from tdrp_cli.cli import collect, eval_encoder, evaluate, fit_encoder, goals, info, recover, shape, train, viz
+from tdrp_cli.cli import (
+    collect,
+    curves,
+    eval_encoder,
+    evaluate,
+    fit_encoder,
+    goals,
+    info,
+    recover,
+    shape,
+    train,
+    viz,
+)
 from tdrp_cli.cli._common import TdrpGroup
 
 app = typer.Typer(
@@ -46,6 +58,7 @@ app.command("goals")(goals.goals_command)
 app.command("shape")(shape.shape_command)
 app.command("train")(train.train_command)
 app.command("evaluate")(evaluate.evaluate_command)
+app.command("curves")(curves.curves_command)
 
 
 def main() -> None:

@@ -36,11 +36,29 @@ def _check_space(entry: dict[str, Any], space, key: str, path: Path):
     return space
 
 
+def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
+    """The safe stand-in for one pickled field of an SB3 zip."""
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    if key == "observation_space":
+        return _check_space(entry, env.observation_space, key, path)
+    if key == "action_space":
+        return _check_space(entry, env.action_space, key, path)
+    if key == "policy_class" and "ActorCriticPolicy." in str(entry.get("__init__", "")):
+        return ActorCriticPolicy
+    if key == "rollout_buffer_class" and "RolloutBuffer." in str(entry.get("__init__", "")):
+        return RolloutBuffer
+    if key in RUNTIME_STATE:
+        return None
+    if key in ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate"):
+        return _constant_schedule(entry, key, path)
+    raise PolicyError(f"{path}: field {key!r} is pickled ({entry.get(':type:')}); refusing to unpickle it")
+
+
 def load_ppo(path: Path, env) -> Any:
     """`PPO.load` with every pickled field replaced; raises `PolicyError` on anything unknown."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.buffers import RolloutBuffer
-    from stable_baselines3.common.policies import ActorCriticPolicy
 
     if not path.is_file():
         raise PolicyError(f"{path}: no such policy file")
@@ -49,27 +67,12 @@ def load_ppo(path: Path, env) -> Any:
             data = json.loads(archive.read("data"))
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PolicyError(f"{path}: not a stable-baselines3 zip ({exc})") from None
-    custom: dict[str, Any] = {}
-    for key, entry in data.items():
-        if not (isinstance(entry, dict) and ":serialized:" in entry):
-            continue
-        if key == "observation_space":
-            custom[key] = _check_space(entry, env.observation_space, key, path)
-        elif key == "action_space":
-            custom[key] = _check_space(entry, env.action_space, key, path)
-        elif key == "policy_class" and "ActorCriticPolicy." in str(entry.get("__init__", "")):
-            custom[key] = ActorCriticPolicy
-        elif key == "rollout_buffer_class" and "RolloutBuffer." in str(entry.get("__init__", "")):
-            custom[key] = RolloutBuffer
-        elif key in RUNTIME_STATE:
-            custom[key] = None
-        elif key in ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate"):
-            custom[key] = _constant_schedule(entry, key, path)
-        else:
-            raise PolicyError(f"{path}: field {key!r} is pickled ({entry.get(':type:')}); refusing to unpickle it")
+    custom = {
+        key: _replacement(key, entry, env, path)
+        for key, entry in data.items()
+        if isinstance(entry, dict) and ":serialized:" in entry
+    }
     try:
         return PPO.load(path, custom_objects=custom, device="cpu")
-    except PolicyError:
-        raise
     except Exception as exc:  # shape mismatches in the state dict, a non-PPO zip, ...
         raise PolicyError(f"{path}: cannot load as a PPO policy ({exc})") from None
