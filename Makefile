@@ -49,6 +49,7 @@ bench: $(STAMP)
 bench-research: $(STAMP)
 	$(BIN)/python bench/bench_distance.py
 	$(BIN)/python bench/bench_shaping.py
+	$(BIN)/python bench/bench_presets.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check tdrp_cli tests bench
