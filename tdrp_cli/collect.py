@@ -26,6 +26,7 @@ from tdrp_cli.data.schema import DatasetMeta
 from tdrp_cli.data.writer import EpisodeRecord, TrajectoryWriter, active_path
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError
+from tdrp_cli.outputs import check_parent
 from tdrp_cli.policies import make_policy
 
 
@@ -187,18 +188,17 @@ def _worker(config: CollectConfig, shard: int, dataset_id: str, events: mp.Queue
 
 
 def _check_output(config: CollectConfig) -> None:
+    if config.num_envs > 1 and config.output.exists() and not config.output.is_dir():
+        raise OptionError(f"{config.output}: exists and is not a directory (--num-envs > 1 writes one)")
+    if config.num_envs == 1 and config.output.is_dir():
+        raise OptionError(f"{config.output}: is a directory; give a file name, or --num-envs > 1")
+    check_parent(config.output)
     for path in config.shard_paths():
         for candidate in (path, active_path(path)):
             if candidate.exists() and not config.force:
                 raise OptionError(f"{candidate}: already exists; pass --force to overwrite it")
     if config.num_envs > 1:
-        if config.output.exists() and not config.output.is_dir():
-            raise OptionError(f"{config.output}: exists and is not a directory (--num-envs > 1 writes one)")
-        config.output.mkdir(parents=True, exist_ok=True)
-    elif config.output.is_dir():
-        raise OptionError(f"{config.output}: is a directory; give a file name, or --num-envs > 1")
-    elif not config.output.parent.exists():
-        raise OptionError(f"{config.output.parent}: no such directory")
+        config.output.mkdir(exist_ok=True)
 
 
 def validate(config: CollectConfig):

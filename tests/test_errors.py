@@ -124,3 +124,10 @@ def test_recover_errors(tmp_path):
     result = run_tdrp("recover", tmp_path / "foreign.mcap", "-o", tmp_path / "out.mcap")
     assert result.code == 2 and "not a tdrp dataset" in result.error_line()
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_unwritable_output_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    result = run_tdrp("collect", "maze:umaze", "--episodes", "1", "-o", blocker / "x.mcap")
+    assert result.code == 2 and "file: not a directory" in result.error_line()

@@ -14,6 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from typer.core import TyperGroup
 
 from tdrp_cli.errors import OptionError, TdrpError
+from tdrp_cli.outputs import check_new_output  # noqa: F401  (re-exported for the commands)
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -64,6 +65,10 @@ class TdrpGroup(TyperGroup):
             fail(exc.format_message(), exc.exit_code)
         except typer.Abort:
             fail("interrupted", INTERRUPTED)
+        except OSError as exc:  # an unwritable output, a full disk: the user's to fix, not a bug
+            if debugging() or exc.strerror is None:
+                raise
+            fail(f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror)
         sys.exit(result if isinstance(result, int) else 0)
 
 
@@ -76,14 +81,6 @@ def parse_sizes(text: str, option: str) -> tuple[int, ...]:
     if not sizes or min(sizes) < 1:
         raise OptionError(f"{option} {text!r}: sizes must be >= 1")
     return sizes
-
-
-def check_new_output(path: Path, force: bool) -> None:
-    """Refuse to overwrite a file unless --force, and to write into a missing directory."""
-    if path.exists() and not force:
-        raise OptionError(f"{path}: already exists; pass --force to overwrite it")
-    if not path.parent.exists():
-        raise OptionError(f"{path.parent}: no such directory")
 
 
 def print_json(data: dict[str, Any]) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import ForceOpt, print_json
+from tdrp_cli.cli._common import ForceOpt, check_new_output, print_json
 from tdrp_cli.errors import OptionError
 
 
@@ -38,8 +38,7 @@ def viz_command(
         raise OptionError("viz takes one or more encoder files (.pt) followed by the dataset")
     if output.suffix.lower() != ".png":
         raise OptionError(f"{output}: the figure is written as PNG; name it .png")
-    if output.exists() and not force:
-        raise OptionError(f"{output}: already exists; pass --force to overwrite it")
+    check_new_output(output, force)
     if landscape and not env:
         raise OptionError("--landscape needs --env maze:<layout>")
     encoders = []

@@ -20,6 +20,7 @@ from mcap.writer import CompressionType, Writer
 from tdrp_cli.data.schema import EPISODE_TOPIC, METADATA_NAME, STEP_TOPIC, message_classes
 from tdrp_cli.data.writer import CHUNK_SIZE, active_path
 from tdrp_cli.errors import DatasetError, OptionError
+from tdrp_cli.outputs import check_new_output
 
 
 @dataclass(frozen=True)
@@ -89,8 +90,7 @@ def _check_paths(broken: Path, fixed: Path, force: bool) -> None:
         raise DatasetError(f"{broken}: empty file, nothing to recover")
     if fixed.resolve() == broken.resolve():
         raise OptionError(f"{fixed}: the output must differ from the input (the input is never modified)")
-    if fixed.exists() and not force:
-        raise OptionError(f"{fixed}: already exists; pass --force to overwrite it")
+    check_new_output(fixed, force)
 
 
 def _write(salvage: _Salvage, fixed: Path) -> None:

@@ -11,20 +11,13 @@ from tdrp_cli.encoder.distributed import is_main, rank_and_world
 from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import save_encoder
 from tdrp_cli.encoder.metrics import evaluate
-from tdrp_cli.errors import OptionError
+from tdrp_cli.outputs import check_new_output
 
 
 @dataclass(frozen=True)
 class FitOutcome:
     path: Path
     metrics: dict[str, float]
-
-
-def check_output(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise OptionError(f"{path}: already exists; pass --force to overwrite it")
-    if not path.parent.exists():
-        raise OptionError(f"{path.parent}: no such directory")
 
 
 def fit_and_save(
@@ -39,7 +32,7 @@ def fit_and_save(
 
     `on_start` runs once the inputs are known to be good, before the first epoch.
     """
-    check_output(output, force)
+    check_new_output(output, force)
     data = load_dataset(data_paths)
     if on_start is not None:
         on_start()

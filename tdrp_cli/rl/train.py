@@ -22,6 +22,7 @@ from pathlib import Path
 
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError, PolicyError
+from tdrp_cli.outputs import check_parent
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.rl.callbacks import Checkpoints, EpisodeStats, TrainProgress, save_atomically
 from tdrp_cli.rl.presets import PPOPreset
@@ -131,8 +132,7 @@ def _prepare_run_dir(config: TrainConfig) -> None:
         return
     if run.exists() and any(run.iterdir()):
         raise OptionError(f"{run}: already holds files; pass --resume to continue that run, or use a new directory")
-    if not run.parent.exists():
-        raise OptionError(f"{run.parent}: no such directory")
+    check_parent(run)
     run.mkdir(exist_ok=True)
 
 
