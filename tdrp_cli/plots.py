@@ -64,7 +64,7 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
             levels=[0.5, 1.5],
             colors="none",
             hatches=["////"],
-            extent=(extent[0], extent[1], extent[3], extent[2]),
+            extent=extent,
             origin="upper",
         )
         traps = np.unique(end[fails])
@@ -74,7 +74,7 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
             levels=12,
             colors="white",
             linewidths=0.4,
-            extent=(extent[0], extent[1], extent[3], extent[2]),
+            extent=extent,
             origin="upper",
         )
         ax.scatter(*grid.goal_xy, s=120, c="gold", marker="*", edgecolors="black", zorder=5, label="goal")
