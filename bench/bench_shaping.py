@@ -124,6 +124,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--encoder-step", type=int, default=25)
+    parser.add_argument("--skip-overhead", action="store_true", help="Skip the wall-time comparison.")
     args = parser.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
@@ -161,7 +162,8 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(OUT / "success.png", dpi=130)
     print(f"wrote {OUT / 'success.png'}")
-    overhead(args.steps // 3)
+    if not args.skip_overhead:
+        overhead(args.steps // 3)
 
 
 def overhead(steps: int) -> None:

@@ -319,3 +319,21 @@ def test_curves_plots_runs(tmp_path):
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = run_tdrp("curves", tmp_path, "-o", tmp_path / "d.png")
     assert bad.code == 2 and "no curve.csv" in bad.error_line()
+
+
+@pytest.mark.parametrize("activation", ["relu", "silu", "elu", "tanh", "identity"])
+def test_numpy_inference_equals_the_torch_encoder(activation):
+    from tdrp_cli.encoder.model import Encoder, EncoderConfig
+
+    torch.manual_seed(0)
+    kind = "identity" if activation == "identity" else "mlp"
+    encoder = Encoder(
+        EncoderConfig(6, dim=5, hidden=(16, 8), activation="relu" if kind == "identity" else activation, kind=kind)
+    )
+    encoder.set_normaliser(np.linspace(-1, 1, 6), np.linspace(0.5, 2, 6))
+    centres = torch.randn(4, encoder.config.out_dim)
+    model = RewardModel(encoder, centres, 0.1)
+    obs = np.random.default_rng(0).standard_normal((50, 6)).astype(np.float32) * 3
+    with torch.no_grad():
+        expected = torch.cdist(encoder(torch.from_numpy(obs)), centres).min(dim=1).values.numpy()
+    assert np.allclose(model.distance(obs), expected, rtol=1e-4, atol=1e-4)

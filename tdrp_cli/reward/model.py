@@ -19,6 +19,7 @@ from tdrp_cli import __version__
 from tdrp_cli.encoder.io import atomic_torch_save, encoder_fingerprint, encoder_from_payload, read_torch_file
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import ModelFileError, OptionError
+from tdrp_cli.reward.inference import FrozenDistance
 
 REWARD_FORMAT = "tdrp.reward"
 REWARD_VERSION = 1
@@ -47,16 +48,15 @@ class RewardModel:
         if not self.lam >= 0:
             raise OptionError(f"--lambda must be >= 0, got {self.lam}")
         self.encoder.eval()
+        self._distance = FrozenDistance(self.encoder, self.centres)
 
     @property
     def obs_dim(self) -> int:
         return self.encoder.config.obs_dim
 
-    @torch.no_grad()
     def distance(self, obs: np.ndarray) -> np.ndarray:
         """min_k ||phi(s) - c_k|| for a (N, obs_dim) batch, in one forward pass."""
-        z = self.encoder(torch.as_tensor(obs, dtype=torch.float32))
-        return torch.cdist(z, self.centres).min(dim=1).values.numpy().astype(np.float64)
+        return self._distance(obs)
 
     def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
         """Shaped rewards from the raw ones and the distances of s (before) and s' (after)."""
