@@ -93,13 +93,7 @@ class GoalSet:
 
     @classmethod
     def load(cls, path: Path) -> GoalSet:
-        payload = read_torch_file(path, "tdrp goals")
-        if payload.get("format") != GOALS_FORMAT:
-            raise ModelFileError(f"{path}: a {payload.get('format')!r} file, not a tdrp goals file")
-        if payload.get("version") != GOALS_VERSION:
-            raise ModelFileError(
-                f"{path}: goals format version {payload.get('version')}, this tdrp reads version {GOALS_VERSION}"
-            )
+        payload = read_torch_file(path, "tdrp goals", GOALS_FORMAT, GOALS_VERSION)
         try:
             states = payload.get("goal_states")
             return cls(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tdrp_cli.collect import rollout
 from tdrp_cli.envs import make_env, make_expert, parse_env_spec
 from tdrp_cli.envs.maze import MazeLayout, maze_layout_of
 from tdrp_cli.errors import EnvSpecError
@@ -92,15 +93,7 @@ def test_reset_with_seed_is_reproducible():
 def test_maze_expert_succeeds_from_any_start(spec):
     env = make_env(spec)
     expert = make_expert(env)
-    successes = 0
-    for seed in range(20):
-        obs, _ = env.reset(seed=seed)
-        expert.reset(seed)
-        while True:
-            obs, _, terminated, truncated, info = env.step(expert.act(obs))
-            if terminated or truncated:
-                break
-        successes += info["success"]
+    successes = sum(bool(rollout(env, expert, seed, seed).success.any()) for seed in range(20))
     assert successes / 20 >= 0.95
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from conftest import run_tdrp
 
+from tdrp_cli.collect import rollout
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env, make_expert
 from tdrp_cli.errors import EnvSpecError
@@ -57,13 +58,5 @@ def test_bad_robosuite_specs():
 def test_scripted_expert_success_rate(task):
     env = make_env(f"robosuite:{task}")
     expert = make_expert(env)
-    successes = 0
-    for seed in range(20):
-        obs, _ = env.reset(seed=seed)
-        expert.reset(seed)
-        while True:
-            obs, _, terminated, truncated, info = env.step(expert.act(obs))
-            if terminated or truncated:
-                break
-        successes += info["success"]
+    successes = sum(bool(rollout(env, expert, seed, seed).success.any()) for seed in range(20))
     assert successes / 20 >= 0.6

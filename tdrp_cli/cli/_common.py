@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
 from tdrp_cli.errors import OptionError, TdrpError
@@ -93,3 +94,16 @@ def progress_bar(*fields: str) -> Progress:
     columns += [TextColumn(f"{{task.fields[{name}]}}") for name in fields]
     columns.append(TimeElapsedColumn())
     return Progress(*columns, console=stderr)
+
+
+def deferred_progress(description: str, total: int, **fields: str) -> tuple[Progress, TaskID, Callable[[], None]]:
+    """A progress bar that appears only once `start` is called: the library calls it after the
+    inputs are checked, so a bad input prints its one error line and no bar."""
+    bar = progress_bar(*fields)
+    task = bar.add_task(description, total=total, start=False, **fields)
+
+    def start() -> None:
+        bar.start()
+        bar.start_task(task)
+
+    return bar, task, start

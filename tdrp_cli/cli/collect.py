@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import INTERRUPTED, ForceOpt, JsonOpt, print_json, progress_bar
+from tdrp_cli.cli._common import INTERRUPTED, ForceOpt, JsonOpt, deferred_progress, print_json
 from tdrp_cli.envs import SPEC_HELP
 
 
@@ -39,12 +39,7 @@ def collect_command(
         force=force,
     )
     steps = successes = done = 0
-    bar = progress_bar("rate", "success")
-    task = bar.add_task("collect", total=episodes, rate="", success="", start=False)
-
-    def on_start() -> None:
-        bar.start()
-        bar.start_task(task)
+    bar, task, on_start = deferred_progress("collect", episodes, rate="", success="")
 
     def on_episode(event: EpisodeDone) -> None:
         nonlocal steps, successes, done

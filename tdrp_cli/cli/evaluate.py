@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import JsonOpt, print_json, progress_bar
+from tdrp_cli.cli._common import JsonOpt, deferred_progress, print_json
 
 
 def evaluate_command(
@@ -20,12 +20,7 @@ def evaluate_command(
     """Roll out a policy deterministically; report success rate, mean raw return and length."""
     from tdrp_cli.rl.evaluate import evaluate_policy
 
-    bar = progress_bar()
-    task = bar.add_task("evaluate", total=episodes, start=False)
-
-    def on_start() -> None:
-        bar.start()
-        bar.start_task(task)
+    bar, task, on_start = deferred_progress("evaluate", episodes)
 
     try:
         result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task), on_start)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, parse_sizes, print_json, progress_bar
+from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, deferred_progress, parse_sizes, print_json
 
 
 def fit_encoder_command(
@@ -49,20 +49,14 @@ def fit_encoder_command(
     init_from_env()
     try:
         main = is_main()
-        bar = progress_bar("loss")
-        task = bar.add_task("fit-encoder", total=epochs, loss="", start=False)
-
-        def on_start() -> None:
-            if main:
-                bar.start()
-                bar.start_task(task)
+        bar, task, on_start = deferred_progress("fit-encoder", epochs, loss="")  # shown by rank 0 only
 
         def on_epoch(report: EpochReport) -> None:
             val = f", val {report.val_loss:.4f}" if report.val_loss is not None else ""
             bar.update(task, advance=1, loss=f"loss {report.train_loss:.4f}{val}")
 
         try:
-            outcome = fit_and_save(data, output, config, force, on_epoch if main else None, on_start)
+            outcome = fit_and_save(data, output, config, force, on_epoch if main else None, on_start if main else None)
         finally:
             bar.stop()
     finally:

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, parse_sizes, print_json, progress_bar
+from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, deferred_progress, parse_sizes, print_json
 
 
 def train_command(
@@ -72,12 +72,7 @@ def train_command(
         resume=resume,
         vec_env=vec_env,
     )
-    bar = progress_bar("success", "returns")
-    task = bar.add_task("train", total=timesteps, success="", returns="", start=False)
-
-    def on_start() -> None:
-        bar.start()
-        bar.start_task(task)
+    bar, task, on_start = deferred_progress("train", timesteps, success="", returns="")
 
     def on_progress(p: TrainProgress) -> None:
         bar.update(

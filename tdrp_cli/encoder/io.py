@@ -27,8 +27,9 @@ def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def read_torch_file(path: Path, kind: str) -> dict[str, Any]:
-    """`torch.load(weights_only=True)` with every failure turned into a one-line error."""
+def read_torch_file(path: Path, kind: str, fmt: str, version: int) -> dict[str, Any]:
+    """`torch.load(weights_only=True)` of a versioned tdrp file (format `fmt`, `version`), with
+    every failure turned into a one-line error."""
     if not path.is_file():
         raise ModelFileError(f"{path}: no such file")
     if path.stat().st_size == 0:
@@ -40,6 +41,12 @@ def read_torch_file(path: Path, kind: str) -> dict[str, Any]:
         raise ModelFileError(f"{path}: not a {kind} file ({first[:160]})") from None
     if not isinstance(payload, dict) or "format" not in payload:
         raise ModelFileError(f"{path}: not a {kind} file (no format header)")
+    if payload["format"] != fmt:
+        raise ModelFileError(f"{path}: a {payload['format']!r} file, not a {kind} file")
+    if payload.get("version") != version:
+        raise ModelFileError(
+            f"{path}: {kind} format version {payload.get('version')}, this tdrp reads version {version}"
+        )
     return payload
 
 
@@ -85,11 +92,5 @@ def encoder_from_payload(payload: dict[str, Any], path: Path) -> Encoder:
 def load_encoder(path: str | Path) -> tuple[Encoder, dict[str, Any]]:
     """The encoder and its header (method, train config, data summary, metrics)."""
     path = Path(path)
-    payload = read_torch_file(path, "tdrp encoder")
-    if payload.get("format") != ENCODER_FORMAT:
-        raise ModelFileError(f"{path}: a {payload.get('format')!r} file, not a tdrp encoder")
-    if payload.get("version") != ENCODER_VERSION:
-        raise ModelFileError(
-            f"{path}: encoder format version {payload.get('version')}, this tdrp reads version {ENCODER_VERSION}"
-        )
+    payload = read_torch_file(path, "tdrp encoder", ENCODER_FORMAT, ENCODER_VERSION)
     return encoder_from_payload(payload, path), payload

@@ -98,14 +98,7 @@ class RewardModel:
     @classmethod
     def load(cls, path: str | Path) -> RewardModel:
         path = Path(path)
-        payload = read_torch_file(path, "tdrp reward model")
-        if payload.get("format") != REWARD_FORMAT:
-            raise ModelFileError(f"{path}: a {payload.get('format')!r} file, not a tdrp reward model")
-        if payload.get("version") != REWARD_VERSION:
-            raise ModelFileError(
-                f"{path}: reward model format version {payload.get('version')}, "
-                f"this tdrp reads version {REWARD_VERSION}"
-            )
+        payload = read_torch_file(path, "tdrp reward model", REWARD_FORMAT, REWARD_VERSION)
         try:
             encoder = encoder_from_payload(payload["encoder"], path)
             return cls(
