@@ -12,9 +12,8 @@ from sklearn.manifold import TSNE
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.metrics import goal_centres, maze_layout_for, maze_truth, raw_view
 from tdrp_cli.encoder.model import Encoder
-from tdrp_cli.envs.maze_truth import FreeSpaceGrid, maze_observations
+from tdrp_cli.envs.maze_truth import FreeSpaceGrid
 from tdrp_cli.envs.spec import EnvSpec
-from tdrp_cli.goals import goal_distance
 from tdrp_cli.plots import Landscape, Scatter, plot_embeddings, plot_landscapes
 
 Labelled = tuple[str, Encoder]
@@ -58,16 +57,11 @@ def landscape_figure(
     """Distance to the goal set over the maze (zero velocity) for each encoder, raw observations,
     plain x-y distance and the true shortest path; returns the figures shown in the titles."""
     grid = FreeSpaceGrid(maze_layout_for(maze))
-    still = maze_observations(
-        data.meta.obs_names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, np.random.default_rng(seed)
-    )
     panels, figures = [], {}
     for label, encoder in [*encoders, ("raw observations", raw_view(encoders[0][1]))]:
         centres = goal_centres(encoder, data, clusters, seed)
         truth = maze_truth(encoder, centres, grid, data, np.random.default_rng(seed))
-        panels.append(
-            Landscape(label, goal_distance(encoder.encode(still), centres), truth.spearman_still, truth.descent)
-        )
+        panels.append(Landscape(label, truth.distance_still, truth.spearman_still, truth.descent))
         figures[label] = {
             "spearman_still": truth.spearman_still,
             "spearman_moving": truth.spearman_moving,

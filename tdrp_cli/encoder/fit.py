@@ -98,19 +98,26 @@ def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.nda
     return np.sort(order[held:]), np.sort(order[:held])
 
 
+def window_loss(
+    encoder: torch.nn.Module, states: torch.Tensor, plan: WindowPlan, anchors: int, step: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Encode each window of `plan` once and return (sum of Eq. 2 over its anchors, anchors)."""
+    width = anchors + 2 * step
+    index, valid = plan.index(width)
+    z = encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1])).reshape(len(plan), width, -1)
+    return banded_loss(z, torch.from_numpy(valid), anchors, step)
+
+
 def mean_loss(
     encoder: torch.nn.Module, episodes: EpisodeStates, step: int, anchors: int, windows_per_batch: int = 16
 ) -> torch.Tensor:
     """Eq. 2 averaged over every anchor of `episodes`, in the banded form (differentiable)."""
     plan = plan_windows(episodes.starts, episodes.sizes, anchors)
-    width = anchors + 2 * step
     states = torch.from_numpy(episodes.states)
     total, count = torch.zeros(()), torch.zeros((), dtype=torch.long)
     for first in range(0, len(plan), windows_per_batch):
         batch = plan.take(np.arange(first, min(first + windows_per_batch, len(plan))))
-        index, valid = batch.index(width)
-        z = encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1])).reshape(len(batch), width, -1)
-        loss_sum, counted = banded_loss(z, torch.from_numpy(valid), anchors, step)
+        loss_sum, counted = window_loss(encoder, states, batch, anchors, step)
         total, count = total + loss_sum, count + counted
     return total / count.clamp(min=1)
 
@@ -149,7 +156,6 @@ class Trainer:
         """Train on other episodes from now on (online TDRP feeds the policy's recent ones)."""
         self.train = train
         self.anchors = self.config.anchors_per_window(self._all_max(int(train.sizes.max())))
-        self.width = self.anchors + 2 * self.config.step
         self.windows_per_batch = max(1, self.config.batch // self.anchors)
         self.states = torch.from_numpy(train.states)
 
@@ -183,12 +189,6 @@ class Trainer:
         dist.all_reduce(count, op=dist.ReduceOp.MIN)
         return plan.take(np.arange(int(count)))
 
-    def _loss(self, states: torch.Tensor, plan: WindowPlan) -> tuple[torch.Tensor, torch.Tensor]:
-        index, valid = plan.index(self.width)
-        x = states[torch.from_numpy(index)]
-        z = self.model(x.reshape(-1, x.shape[-1])).reshape(len(plan), self.width, -1)
-        return banded_loss(z, torch.from_numpy(valid), self.anchors, self.config.step)
-
     def train_epoch(self) -> float:
         self.model.train()
         plan = plan_windows(self.train.starts, self.train.sizes, self.anchors, self.rng)
@@ -196,7 +196,7 @@ class Trainer:
         total, count = 0.0, 0
         for first in range(0, len(plan), self.windows_per_batch):
             batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
-            loss_sum, anchors = self._loss(self.states, batch)
+            loss_sum, anchors = window_loss(self.model, self.states, batch, self.anchors, self.config.step)
             if int(anchors) == 0:
                 continue
             loss = loss_sum / anchors

@@ -22,7 +22,7 @@ from tdrp_cli.envs.maze import MazeLayout
 from tdrp_cli.envs.maze_truth import FreeSpaceGrid, maze_observations, velocity_columns
 from tdrp_cli.envs.spec import EnvSpec
 from tdrp_cli.errors import DatasetError, EnvSpecError
-from tdrp_cli.goals import fit_centres, goal_distance
+from tdrp_cli.goals import fit_centres, goal_distance, goal_states
 
 
 def raw_view(encoder: Encoder) -> Encoder:
@@ -73,14 +73,12 @@ class MazeTruth:
     spearman_still: float  # zero velocity
     spearman_moving: float  # velocities drawn from the data
     descent: float  # fraction of free-space points whose steepest descent reaches the goal
+    distance_still: np.ndarray  # (M,) the distance at zero velocity over the grid, for pictures
 
 
 def goal_centres(encoder: Encoder, data: Dataset, clusters: int = 10, seed: int = 0) -> np.ndarray:
     """k-means centres of the encoded final states of the successful episodes in `data`."""
-    finals = data.final_obs[data.episode_success]
-    if len(finals) == 0:
-        raise DatasetError("no successful episode in the data: no goal states")
-    return fit_centres(encoder.encode(finals), clusters, seed)
+    return fit_centres(encoder.encode(goal_states(data, "final")), clusters, seed)
 
 
 def maze_layout_for(spec: EnvSpec) -> MazeLayout:
@@ -99,7 +97,10 @@ def maze_truth(
     moving = maze_observations(names, grid.xy, velocities, grid.goal_xy, rng)
     dist_moving = goal_distance(encoder.encode(moving), centres)
     return MazeTruth(
-        spearman(dist_still, grid.geodesic), spearman(dist_moving, grid.geodesic), grid.descent_fraction(dist_still)
+        spearman(dist_still, grid.geodesic),
+        spearman(dist_moving, grid.geodesic),
+        grid.descent_fraction(dist_still),
+        dist_still,
     )
 
 

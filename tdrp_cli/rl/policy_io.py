@@ -1,6 +1,6 @@
 """Load an SB3 PPO zip without unpickling anything.
 
-An SB3 zip stores some fields (spaces, schedules, the policy class) as cloudpickle blobs, and
+An SB3 zip stores some fields (spaces, schedules, the policy class) as pickled blobs, and
 unpickling a file can run code. Every such field is replaced here by an object built from the env
 or from the readable text SB3 keeps beside the blob; the weights load with `weights_only=True`.
 """
