@@ -56,6 +56,7 @@ lint: $(STAMP)
 
 datasets: $(STAMP)
 	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 200 --seed 0 -o datasets/maze-medium-expert.mcap --force
+	$(BIN)/tdrp collect 'maze:detour?start=random' --policy expert --episodes 200 --seed 0 -o datasets/maze-detour-expert.mcap --force
 
 clean:
 	rm -rf $(VENV) $(DEMO) bench/out

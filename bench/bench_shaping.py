@@ -1,8 +1,10 @@
-"""Shaping comparison on maze:medium (fixed start, sparse reward), several seeds, in one run:
-raw PPO; Euclidean shaping (identity encoder, same formula); TDRP reward, paper and potential
-forms; and a reference arm shaped with the maze's true shortest-path distance. Prints success at
-50k/100k/300k steps and the steps to first reach 80%, writes a PNG of success against steps, and
-times `train` with the reward model against without (same steps, same dynamics: lambda = 0).
+"""Shaping comparison on a maze (fixed start, sparse reward; `--maze medium|detour`), several
+seeds, in one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper's TDRP
+reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`); and a
+reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the
+shipped random-start expert data of that maze. Prints success at 50k/100k/300k steps and the
+steps to first reach 80%, writes a PNG of success against steps, and times `train` with the
+reward model against without (same steps, same dynamics: lambda = 0).
 """
 
 from __future__ import annotations
@@ -33,17 +35,16 @@ from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "shaping"
-ENV = "maze:medium"
 
 
 class TrueDistance:
     """Duck-types RewardModel with the maze's true shortest-path distance (x-y of the obs)."""
 
-    def __init__(self, layout: MazeLayout, obs_dim: int, start_xy: np.ndarray):
+    def __init__(self, layout: MazeLayout, obs_dim: int, start_xy: np.ndarray, env: str):
         self.grid = FreeSpaceGrid(layout, per_cell=20)
         self.obs_dim = obs_dim
         self.lam = MAZE_START_SHAPING / float(self._lookup(start_xy[None])[0])
-        self.form, self.mode, self.gamma, self.env_spec = "paper", "goal", 0.99, ENV
+        self.form, self.mode, self.gamma, self.env_spec = "paper", "goal", 0.99, env
 
     def _lookup(self, xy: np.ndarray) -> np.ndarray:
         nearest = np.argmin(((xy[:, None, :] - self.grid.xy[None]) ** 2).sum(-1), axis=1)
@@ -69,7 +70,7 @@ def identity_encoder(data) -> Encoder:
     return encoder
 
 
-def reward_model(encoder: Encoder, data, form: str) -> RewardModel:
+def reward_model(encoder: Encoder, data, form: str, env: str) -> RewardModel:
     goals = make_goals(encoder, data)
     return RewardModel(
         encoder,
@@ -78,31 +79,45 @@ def reward_model(encoder: Encoder, data, form: str) -> RewardModel:
         form,
         0.99,
         "goal",
-        ENV,
+        env,
         "maze",
     )
 
 
-def arms(step: int) -> list[Arm]:
-    data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
-    tdrp = fit_encoder(data, FitConfig(step=step, epochs=20, val_frac=0.0)).encoder
-    layout = MazeLayout.load("medium")
+ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "true")
+
+
+def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
+    env = f"maze:{maze}"
+    data = load_dataset(ROOT / "datasets" / f"maze-{maze}-expert.mcap")
+    layout = MazeLayout.load(maze)
     start = layout.cell_center(layout.start_cells[0])
-    return [
-        Arm("raw PPO", None),
-        Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper")),
-        Arm(f"TDRP step {step}, paper form", reward_model(tdrp, data, "paper")),
-        Arm(f"TDRP step {step}, potential form", reward_model(tdrp, data, "potential")),
-        Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start)),
-    ]
+    fitted: dict[str, Encoder] = {}
+
+    def encoder(method: str) -> Encoder:
+        if method not in fitted:
+            fitted[method] = fit_encoder(data, FitConfig(method=method, step=step, val_frac=0.0)).encoder
+        return fitted[method]
+
+    makers = {
+        "raw": lambda: Arm("raw PPO", None),
+        "euclidean": lambda: Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper", env)),
+        "tdrp": lambda: Arm(f"TDRP step {step}, paper form", reward_model(encoder("tdrp"), data, "paper", env)),
+        "tdrp-potential": lambda: Arm(
+            f"TDRP step {step}, potential form", reward_model(encoder("tdrp"), data, "potential", env)
+        ),
+        "qrl": lambda: Arm(f"QRL step {step}, paper form", reward_model(encoder("qrl"), data, "paper", env)),
+        "true": lambda: Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start, env)),
+    }
+    return [makers[name]() for name in chosen]
 
 
-def run(arm: Arm, seed: int, steps: int, tag: str) -> tuple[dict, float]:
-    run_dir = OUT / f"{tag}-seed{seed}"
+def run(arm: Arm, env: str, seed: int, steps: int, tag: str) -> tuple[dict, float]:
+    run_dir = OUT / env.split(":")[1] / f"{tag}-seed{seed}"
     if (run_dir / "summary.json").exists():
         return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
     config = TrainConfig(
-        env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed, checkpoint_every=steps
+        env=env, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed, checkpoint_every=steps
     )
     summary = train(config, reward=arm.reward)
     return read_curve(run_dir / "curve.csv"), summary.seconds
@@ -124,22 +139,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--encoder-step", type=int, default=25)
+    parser.add_argument("--maze", default="medium", help="medium or detour (a shipped dataset's layout).")
+    parser.add_argument("--arms", default=",".join(ARMS), help=f"Comma-separated subset of {', '.join(ARMS)}.")
     parser.add_argument("--skip-overhead", action="store_true", help="Skip the wall-time comparison.")
     args = parser.parse_args()
+    env = f"maze:{args.maze}"
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
     print(
-        f"{ENV}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
+        f"{env}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
         "training episodes"
     )
     print(f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'to 80%':>18s}")
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
-    for arm in arms(args.encoder_step):
+    for arm in arms(args.maze, args.encoder_step, args.arms.split(",")):
         tag = arm.name.split(",")[0].replace(" ", "-").lower() + (
             "-" + arm.name.split(", ")[1].split()[0] if ", " in arm.name else ""
         )
-        curves, seconds = zip(*(run(arm, seed, args.steps, tag) for seed in range(args.seeds)), strict=True)
+        curves, seconds = zip(*(run(arm, env, seed, args.steps, tag) for seed in range(args.seeds)), strict=True)
         timing[arm.name] = float(np.mean(seconds))
         cells = [
             f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves) for m in marks
@@ -148,7 +166,8 @@ def main() -> None:
         print(
             f"{arm.name:34s}"
             + "".join(f"{c:>16s}" for c in cells)
-            + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}"
+            + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}",
+            flush=True,
         )
         grid = np.linspace(0, args.steps, 120)
         ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in curves])
@@ -156,12 +175,12 @@ def main() -> None:
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (last 100 episodes)")
-    ax.set_title(f"{ENV}: PPO with shaped rewards ({args.seeds} seeds; band: min to max)")
+    ax.set_title(f"{env}: PPO with shaped rewards ({args.seeds} seeds; band: min to max)")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(OUT / "success.png", dpi=130)
-    print(f"wrote {OUT / 'success.png'}")
+    fig.savefig(OUT / f"success-{args.maze}.png", dpi=130)
+    print(f"wrote {OUT / f'success-{args.maze}.png'}")
     if not args.skip_overhead:
         overhead(args.steps // 3)
 
@@ -170,7 +189,7 @@ def overhead(steps: int) -> None:
     """Wall time of the same run with a TDRP reward model at lambda = 0 (same dynamics as raw)."""
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
     encoder = fit_encoder(data, FitConfig(step=25, epochs=1, val_frac=0.0)).encoder
-    silent = reward_model(encoder, data, "paper")
+    silent = reward_model(encoder, data, "paper", "maze:medium")
     silent.lam = 0.0
     times = {}
     for name, model in (("without", None), ("with", silent), ("without ", None), ("with ", silent)):
@@ -178,7 +197,13 @@ def overhead(steps: int) -> None:
         started = time.perf_counter()
         train(
             TrainConfig(
-                env=ENV, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=0, checkpoint_every=steps
+                env="maze:medium",
+                run_dir=run_dir,
+                ppo=MAZE,
+                preset="maze",
+                timesteps=steps,
+                seed=0,
+                checkpoint_every=steps,
             ),
             reward=model,
         )

@@ -32,7 +32,7 @@ def _raster(grid: FreeSpaceGrid, values: np.ndarray) -> np.ndarray:
 
 
 def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path, suptitle: str = "") -> None:
-    """Distance to the goal set as a heat map over the maze's x-y plane, walls drawn, one panel
+    """A distance to the goal as a heat map over the maze's x-y plane, walls drawn, one panel
     per distance; points whose steepest descent does not reach the goal are hatched, and the
     minima where those descents end are marked."""
     rows, cols = grid.layout.shape

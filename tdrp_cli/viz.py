@@ -54,18 +54,21 @@ def embedding_figure(
 def landscape_figure(
     encoders: Sequence[Labelled], data: Dataset, maze: EnvSpec, path: Path, seed: int = 0, clusters: int = 10
 ) -> dict[str, dict[str, float]]:
-    """Distance to the goal set over the maze (zero velocity) for each encoder, raw observations,
-    plain x-y distance and the true shortest path; returns the figures shown in the titles."""
+    """Distance to the goal (at rest) over the maze (zero velocity) for each encoder, raw
+    observations, plain x-y distance and the true shortest path; returns the figures shown in the
+    titles and the same figures for the distance to the goal set."""
     grid = FreeSpaceGrid(maze_layout_for(maze))
     panels, figures = [], {}
     for label, encoder in [*encoders, ("raw observations", raw_view(encoders[0][1]))]:
         centres = goal_centres(encoder, data, clusters, seed)
         truth = maze_truth(encoder, centres, grid, data, np.random.default_rng(seed))
-        panels.append(Landscape(label, truth.distance_still, truth.spearman_still, truth.descent))
+        panels.append(Landscape(label, truth.distance_goal, truth.spearman_goal, truth.descent))
         figures[label] = {
+            "spearman_goal": truth.spearman_goal,
+            "descent": truth.descent,
             "spearman_still": truth.spearman_still,
             "spearman_moving": truth.spearman_moving,
-            "descent": truth.descent,
+            "goal_set_descent": truth.goal_set_descent,
         }
     xy = np.linalg.norm(grid.xy - grid.goal_xy, axis=1)
     for label, values in (("x-y distance", xy), ("true shortest path", grid.geodesic)):
@@ -75,6 +78,6 @@ def landscape_figure(
         grid,
         panels,
         path,
-        suptitle=f"distance to the goal set over {maze} (zero velocity); hatched: steepest descent misses the goal",
+        suptitle=f"distance to the goal over {maze} (zero velocity); hatched: steepest descent misses the goal",
     )
     return figures

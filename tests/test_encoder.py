@@ -108,7 +108,8 @@ def test_eval_encoder_with_ground_truth(encoder_file, tiny_dataset):
     result = run_tdrp("eval-encoder", encoder_file, tiny_dataset, "--env", "maze:umaze", "--json")
     assert result.code == 0, result.stderr
     report = result.json()
-    for key in ("pairs_spearman", "final_spearman", "truth_spearman_still", "truth_spearman_moving", "descent"):
+    keys = ("pairs_spearman", "final_spearman", "truth_spearman_still", "truth_spearman_moving", "truth_spearman_goal")
+    for key in (*keys, "descent", "goal_set_descent"):
         assert -1 <= report[f"tdrp_{key}"] <= 1 and -1 <= report[f"raw_{key}"] <= 1, key
     assert report["true_descent"] == 1.0 and 0 < report["xy_descent"] < 1
     text = run_tdrp("eval-encoder", encoder_file, tiny_dataset)
@@ -199,6 +200,7 @@ def test_foreign_torch_files_are_refused(tmp_path, tiny_dataset, encoder_file):
         (["--hidden", "256,x"], "--hidden"),
         (["--val-frac", "1.5"], "--val-frac"),
         (["--epochs", "0"], "--epochs"),
+        (["--method", "hilbert"], "--method must be one of tdrp, qrl"),
     ],
 )
 def test_bad_fit_options(tmp_path, tiny_dataset, args, problem):

@@ -89,7 +89,7 @@ def test_reset_with_seed_is_reproducible():
     assert all(np.array_equal(a, b) for a, b in zip(first, second, strict=True))
 
 
-@pytest.mark.parametrize("spec", ["maze:umaze?start=random", "maze:medium?start=random", "maze:medium"])
+@pytest.mark.parametrize("spec", ["maze:umaze?start=random", "maze:medium?start=random", "maze:medium", "maze:detour"])
 def test_maze_expert_succeeds_from_any_start(spec):
     env = make_env(spec)
     expert = make_expert(env)

@@ -166,6 +166,6 @@ def test_shipped_dataset_reads(shipped=None):
     from conftest import SHIPPED
 
     data = load_dataset(SHIPPED)
-    assert data.num_episodes == 200 and data.num_steps == 27485  # as datasets/README.md says
+    assert data.num_episodes == 200 and data.num_steps == 26705  # as datasets/README.md says
     assert data.meta.env_spec == "maze:medium?start=random" and data.meta.policy == "expert"
-    assert data.episode_success.all() and data.obs.shape == (27485, 8)
+    assert data.episode_success.all() and data.obs.shape == (26705, 8)

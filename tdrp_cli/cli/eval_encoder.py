@@ -12,9 +12,11 @@ from tdrp_cli.cli._common import DataArg, JsonOpt, print_json
 ROWS = [
     ("pairs_spearman", "Spearman ||phi_i - phi_j|| vs |i - j|"),
     ("final_spearman", "Spearman ||phi_t - phi_T|| vs T - t"),
-    ("truth_spearman_still", "ground truth, zero velocity"),
-    ("truth_spearman_moving", "ground truth, random velocities"),
+    ("truth_spearman_goal", "ground truth: to the goal, at rest"),
     ("descent", "descent reaches the goal"),
+    ("truth_spearman_still", "ground truth: to the goal set, at rest"),
+    ("truth_spearman_moving", "  to the goal set, random velocities"),
+    ("goal_set_descent", "  descent on it reaches the goal"),
 ]
 
 
@@ -32,14 +34,14 @@ def eval_encoder_command(
     from tdrp_cli.encoder.metrics import evaluate
     from tdrp_cli.envs import parse_env_spec
 
-    model, _ = load_encoder(encoder)
+    model, header = load_encoder(encoder)
     spec = parse_env_spec(env) if env else None
     report = evaluate(model, load_dataset(data), spec, seed=seed, clusters=clusters)
     if json_out:
         print_json(report)
         return
     typer.echo(f"{report['episodes']} episodes, {report['steps']} steps")
-    typer.echo(f"{'':42s}{'tdrp':>8s}{'raw':>8s}")
+    typer.echo(f"{'':42s}{header.get('method', 'tdrp'):>8s}{'raw':>8s}")
     for key, label in ROWS:
         if f"tdrp_{key}" in report:
             typer.echo(f"{label:42s}{report[f'tdrp_{key}']:8.3f}{report[f'raw_{key}']:8.3f}")

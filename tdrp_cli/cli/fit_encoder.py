@@ -13,12 +13,23 @@ from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, deferred_progress, 
 def fit_encoder_command(
     data: DataArg,
     output: Annotated[Path, typer.Option("-o", "--output", help="Encoder file to write (.pt).")],
-    step: Annotated[int, typer.Option(help="Positives s_{t+1..t+step}, negatives s_{t+step+1..t+2*step}.")] = 50,
+    method: Annotated[
+        str, typer.Option(help="tdrp: the paper's loss (Eq. 2); qrl: shortest-path distance stitched across episodes.")
+    ] = "tdrp",
+    step: Annotated[
+        int,
+        typer.Option(
+            help="tdrp: positives s_{t+1..t+step}, negatives s_{t+step+1..t+2*step}; "
+            "qrl: transitions per unit of distance."
+        ),
+    ] = 50,
     dim: Annotated[int, typer.Option(help="Embedding dimension.")] = 32,
     hidden: Annotated[str, typer.Option(help="Hidden layer sizes, comma-separated.")] = "256,256",
     activation: Annotated[str, typer.Option(help="relu, silu, elu or tanh.")] = "silu",
-    epochs: Annotated[int, typer.Option(help="Passes over the data (every state an anchor once each).")] = 20,
-    batch: Annotated[int, typer.Option(help="Anchors per gradient step.")] = 4096,
+    epochs: Annotated[
+        int | None, typer.Option(help="Passes over the data (every state an anchor once each) [tdrp 20, qrl 200].")
+    ] = None,
+    batch: Annotated[int | None, typer.Option(help="Anchors per gradient step [tdrp 4096, qrl 1024].")] = None,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
     val_frac: Annotated[float, typer.Option(help="Fraction of episodes held out for validation.")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the split, the initial weights and the batches.")] = 0,
@@ -26,7 +37,7 @@ def fit_encoder_command(
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states (Eq. 2).
+    """Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states.
 
     Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks).
     """
@@ -45,11 +56,12 @@ def fit_encoder_command(
         val_frac=val_frac,
         seed=seed,
         only_success=only_success,
+        method=method,
     )
     init_from_env()
     try:
         main = is_main()
-        bar, task, on_start = deferred_progress("fit-encoder", epochs, loss="")  # shown by rank 0 only
+        bar, task, on_start = deferred_progress("fit-encoder", config.epochs, loss="")  # shown by rank 0 only
 
         def on_epoch(report: EpochReport) -> None:
             val = f", val {report.val_loss:.4f}" if report.val_loss is not None else ""

@@ -1,9 +1,10 @@
-"""Fit phi on logged trajectories with the paper's loss (single process, or DDP under torchrun)."""
+"""Fit phi on logged trajectories (single process, or DDP under torchrun), with the paper's loss
+(`--method tdrp`) or the stitched shortest-path objective (`--method qrl`, encoder/qrl.py)."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -14,7 +15,11 @@ from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.distributed import rank_and_world
 from tdrp_cli.encoder.loss import WindowPlan, banded_loss, plan_windows
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.encoder.qrl import QrlObjective
 from tdrp_cli.errors import DatasetError, OptionError
+
+# The sampled objective needs many more, smaller steps than the paper's windowed loss.
+METHOD_DEFAULTS = {"tdrp": {"epochs": 20, "batch": 4096}, "qrl": {"epochs": 200, "batch": 1024}}
 
 
 @dataclass(frozen=True)
@@ -25,14 +30,20 @@ class FitConfig:
     dim: int = 32
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "silu"
-    epochs: int = 20
-    batch: int = 4096  # anchors per gradient step
+    epochs: int | None = None  # None: the method's default
+    batch: int | None = None  # anchors per gradient step; None: the method's default
     lr: float = 1e-3
     val_frac: float = 0.1
     seed: int = 0
     only_success: bool = False
+    method: str = "tdrp"
 
     def __post_init__(self) -> None:
+        if self.method not in METHOD_DEFAULTS:
+            raise OptionError(f"--method must be one of {', '.join(METHOD_DEFAULTS)}, not {self.method!r}")
+        for name in ("epochs", "batch"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, METHOD_DEFAULTS[self.method][name])
         checks = [
             (self.step >= 1, "--step must be >= 1"),
             (self.dim >= 1, "--dim must be >= 1"),
@@ -63,6 +74,7 @@ class EpisodeStates:
     starts: np.ndarray  # (E,)
     sizes: np.ndarray  # (E,) T+1 states each
     source: np.ndarray  # (E,) episode index in the dataset
+    success: np.ndarray | None = None  # (E,) bool, where known
 
     @classmethod
     def from_dataset(cls, data: Dataset, episodes: np.ndarray) -> EpisodeStates:
@@ -73,7 +85,7 @@ class EpisodeStates:
             n = int(data.episode_lengths[e])
             states[at : at + n] = data.obs[data.episode_slice(e)]
             states[at + n] = data.final_obs[e]
-        return cls(states, starts, sizes.astype(np.int64), episodes)
+        return cls(states, starts, sizes.astype(np.int64), episodes, data.episode_success[episodes].astype(bool))
 
     def __len__(self) -> int:
         return len(self.sizes)
@@ -122,6 +134,55 @@ def mean_loss(
     return total / count.clamp(min=1)
 
 
+class TdrpObjective:
+    """The paper's Eq. 2: an epoch makes every state an anchor once, in windows of its episode."""
+
+    def __init__(self, config: FitConfig, train: EpisodeStates, all_max: Callable[[int], int]):
+        self.config, self.all_max = config, all_max
+        self.set_data(train)
+
+    def set_data(self, train: EpisodeStates) -> None:
+        self.train = train
+        self.anchors = self.config.anchors_per_window(self.all_max(int(train.sizes.max())))
+        self.windows_per_batch = max(1, self.config.batch // self.anchors)
+        self.states = torch.from_numpy(train.states)
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        plan = plan_windows(self.train.starts, self.train.sizes, self.anchors, rng)
+        plan = plan.take(rng.permutation(len(plan))[: same_length(len(plan))])
+        for first in range(0, len(plan), self.windows_per_batch):
+            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
+            loss_sum, anchors = window_loss(model, self.states, batch, self.anchors, self.config.step)
+            if int(anchors):
+                yield loss_sum, int(anchors)
+
+    @torch.no_grad()
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
+        return float(mean_loss(encoder, val, self.config.step, self.anchors, self.windows_per_batch))
+
+
+class QrlEpochs:
+    """`QrlObjective` cut into epochs: as many steps as it takes to draw every anchor once."""
+
+    def __init__(self, config: FitConfig, train: EpisodeStates, world: int):
+        self.objective = QrlObjective(config.step, config.batch, train, world)
+
+    def set_data(self, train: EpisodeStates) -> None:
+        self.objective.set_data(train)
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        updates = same_length(self.objective.updates_per_epoch())
+        for loss in self.objective.losses(model, rng, updates):
+            yield loss, 1
+
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
+        return self.objective.validation(encoder, val)
+
+
 @dataclass
 class EpochReport:
     epoch: int
@@ -150,14 +211,16 @@ class Trainer:
             self.model = torch.nn.parallel.DistributedDataParallel(self.encoder)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.rng = np.random.default_rng([config.seed, self.rank])
-        self.set_data(train)
+        self.objective: TdrpObjective | QrlEpochs
+        if config.method == "qrl":
+            self.objective = QrlEpochs(config, train, self.world)
+        else:
+            self.objective = TdrpObjective(config, train, self._all_max)
 
     def set_data(self, train: EpisodeStates) -> None:
         """Train on other episodes from now on (online TDRP feeds the policy's recent ones)."""
         self.train = train
-        self.anchors = self.config.anchors_per_window(self._all_max(int(train.sizes.max())))
-        self.windows_per_batch = max(1, self.config.batch // self.anchors)
-        self.states = torch.from_numpy(train.states)
+        self.objective.set_data(train)
 
     def _moments(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std of the training states over every rank's episodes."""
@@ -181,29 +244,22 @@ class Trainer:
         dist.all_reduce(tensor, op=dist.ReduceOp.MAX)
         return int(tensor)
 
-    def _same_length(self, plan: WindowPlan) -> WindowPlan:
-        """Every rank must take the same number of gradient steps: trim to the shortest plan."""
+    def _same_length(self, count: int) -> int:
+        """Every rank must take the same number of gradient steps: the fewest any rank has."""
         if self.world == 1:
-            return plan
-        count = torch.tensor([len(plan)])
-        dist.all_reduce(count, op=dist.ReduceOp.MIN)
-        return plan.take(np.arange(int(count)))
+            return count
+        tensor = torch.tensor([count])
+        dist.all_reduce(tensor, op=dist.ReduceOp.MIN)
+        return int(tensor)
 
     def train_epoch(self) -> float:
         self.model.train()
-        plan = plan_windows(self.train.starts, self.train.sizes, self.anchors, self.rng)
-        plan = self._same_length(plan.take(self.rng.permutation(len(plan))))
         total, count = 0.0, 0
-        for first in range(0, len(plan), self.windows_per_batch):
-            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
-            loss_sum, anchors = window_loss(self.model, self.states, batch, self.anchors, self.config.step)
-            if int(anchors) == 0:
-                continue
-            loss = loss_sum / anchors
+        for loss_sum, n in self.objective.epoch(self.model, self.rng, self._same_length):
             self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            (loss_sum / n).backward()
             self.optimizer.step()
-            total, count = total + float(loss_sum.detach()), count + int(anchors)
+            total, count = total + float(loss_sum.detach()), count + n
         if self.world > 1:  # report the loss over every rank's anchors
             both = torch.tensor([total, float(count)], dtype=torch.float64)
             dist.all_reduce(both)
@@ -215,7 +271,7 @@ class Trainer:
         if self.val is None or len(self.val) == 0:
             return None
         self.encoder.eval()
-        return float(mean_loss(self.encoder, self.val, self.config.step, self.anchors, self.windows_per_batch))
+        return self.objective.validation(self.encoder, self.val)
 
     def run(self, on_epoch: Callable[[EpochReport], None] | None = None) -> list[EpochReport]:
         history = []

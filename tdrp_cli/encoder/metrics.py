@@ -2,9 +2,14 @@
 
 - pairs: Spearman of ||phi(s_i) - phi(s_j)|| against |i - j|, pairs sampled within episodes;
 - to-final: Spearman of ||phi(s_t) - phi(s_T)|| against T - t;
-- on a maze, against ground truth over states spread across the free space: Spearman of the
-  distance to the goal set against the true shortest-path distance, and the descent figure
-  (the fraction of points from which steepest descent on the distance reaches the goal).
+- on a maze, against ground truth over states spread across the free space (at rest): Spearman
+  of the distance against the true shortest-path distance, and the descent figure (the fraction
+  of points from which steepest descent on the distance reaches within half a cell of the goal).
+  Both are measured for the distance to the goal itself (the goal cell's centre, at rest), which
+  judges the distance, and for the distance to the goal set (k-means centres of the successful
+  final states), which is what shaping uses. The goal set's minimum can lie anywhere in the union
+  of the episodes' success discs (PointMaze moves the goal up to a quarter cell each episode,
+  and arrivals are at speed), so its descent figure also judges the goal set, not only phi.
 Each figure is reported beside the same one for raw (normalised) observations.
 """
 
@@ -70,10 +75,13 @@ def final_spearman(episodes: list[np.ndarray]) -> float:
 class MazeTruth:
     """Ground-truth figures of one distance (an encoder and its goal centres) on a maze."""
 
-    spearman_still: float  # zero velocity
-    spearman_moving: float  # velocities drawn from the data
-    descent: float  # fraction of free-space points whose steepest descent reaches the goal
-    distance_still: np.ndarray  # (M,) the distance at zero velocity over the grid, for pictures
+    spearman_still: float  # distance to the goal set, zero velocity
+    spearman_moving: float  # distance to the goal set, velocities drawn from the data
+    goal_set_descent: float  # steepest descent on the distance to the goal set reaches the goal
+    spearman_goal: float  # distance to the goal at rest, zero velocity
+    descent: float  # steepest descent on the distance to the goal at rest reaches the goal
+    distance_still: np.ndarray  # (M,) distance to the goal set at zero velocity, for pictures
+    distance_goal: np.ndarray  # (M,) distance to the goal at rest, at zero velocity
 
 
 def goal_centres(encoder: Encoder, data: Dataset, clusters: int = 10, seed: int = 0) -> np.ndarray:
@@ -92,7 +100,10 @@ def maze_truth(
 ) -> MazeTruth:
     names = data.meta.obs_names
     still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
-    dist_still = goal_distance(encoder.encode(still), centres)
+    z_still = encoder.encode(still)
+    dist_still = goal_distance(z_still, centres)
+    at_goal = maze_observations(names, grid.goal_xy[None], np.zeros((1, 2)), grid.goal_xy, rng)
+    dist_goal = np.linalg.norm(z_still - encoder.encode(at_goal), axis=1)
     velocities = data.obs[rng.integers(data.num_steps, size=len(grid.xy))][:, velocity_columns(names)]
     moving = maze_observations(names, grid.xy, velocities, grid.goal_xy, rng)
     dist_moving = goal_distance(encoder.encode(moving), centres)
@@ -100,7 +111,10 @@ def maze_truth(
         spearman(dist_still, grid.geodesic),
         spearman(dist_moving, grid.geodesic),
         grid.descent_fraction(dist_still),
+        spearman(dist_goal, grid.geodesic),
+        grid.descent_fraction(dist_goal),
         dist_still,
+        dist_goal,
     )
 
 
@@ -124,6 +138,8 @@ def evaluate(
             truth = maze_truth(model, goal_centres(model, data, clusters, seed), grid, data, rng)
             report[f"{name}_truth_spearman_still"] = truth.spearman_still
             report[f"{name}_truth_spearman_moving"] = truth.spearman_moving
+            report[f"{name}_goal_set_descent"] = truth.goal_set_descent
+            report[f"{name}_truth_spearman_goal"] = truth.spearman_goal
             report[f"{name}_descent"] = truth.descent
     if grid is not None:
         report["xy_descent"] = grid.descent_fraction(np.linalg.norm(grid.xy - grid.goal_xy, axis=1))

@@ -11,6 +11,7 @@ from tdrp_cli.encoder.distributed import is_main, rank_and_world
 from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import save_encoder
 from tdrp_cli.encoder.metrics import evaluate
+from tdrp_cli.errors import DatasetError
 from tdrp_cli.outputs import check_new_output
 
 
@@ -34,6 +35,9 @@ def fit_and_save(
     """
     check_new_output(output, force)
     data = load_dataset(data_paths)
+    if config.method == "qrl" and not data.episode_success.any():
+        names = ", ".join(str(p) for p in data.shards)
+        raise DatasetError(f"{names}: --method qrl needs successful episodes (their final states are the goal)")
     if on_start is not None:
         on_start()
     result = fit_encoder(data, config, on_epoch)
@@ -59,5 +63,5 @@ def fit_and_save(
             "train_episodes": [int(e) for e in result.train_episodes],
             "val_episodes": [int(e) for e in result.val_episodes],
         }
-        save_encoder(output, result.encoder, "tdrp", config.to_dict(), summary, metrics)
+        save_encoder(output, result.encoder, config.method, config.to_dict(), summary, metrics)
     return FitOutcome(output, metrics)

@@ -20,7 +20,7 @@ from tdrp_cli.envs._imports import gymnasium_robotics
 from tdrp_cli.envs.spec import EnvSpec, parse_choice
 from tdrp_cli.errors import EnvSpecError
 
-BUILTIN_LAYOUTS = ("umaze", "medium", "large")
+BUILTIN_LAYOUTS = ("umaze", "medium", "large", "detour")
 MAZE_OPTIONS = ("start",)
 WALL, FREE, START, GOAL = "#", ".", "S", "G"
 SUCCESS_RADIUS = 0.45  # PointMaze's own success test: ||achieved - goal|| <= 0.45
@@ -156,14 +156,15 @@ class MazeStart(gym.Wrapper):
     """Chooses the start cell: the layout's `S` cells, or (`start=random`) any free cell.
 
     Random starts make data that covers the maze; the task is unchanged (same goal, same success).
+    The goal cell is a start like any other: those episodes succeed at once, and their final
+    states are the goal at rest, which arrival states at speed alone would not show.
     """
 
     def __init__(self, env: gym.Env, layout: MazeLayout, start: str):
         super().__init__(env)
         self.layout = layout
         self.start = start
-        choices = layout.free_cells if start == "random" else layout.start_cells
-        self._choices = [c for c in choices if c != layout.goal_cell]
+        self._choices = layout.free_cells if start == "random" else layout.start_cells
         self._rng = np.random.default_rng()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -10,7 +10,7 @@ from tdrp_cli.errors import EnvSpecError
 
 FAMILIES = ("maze", "robosuite", "gym")
 SPEC_HELP = (
-    "valid specs: maze[:umaze|medium|large|<layout.txt>], robosuite:<Task>, gym:<id>; "
+    "valid specs: maze[:umaze|medium|large|detour|<layout.txt>], robosuite:<Task>, gym:<id>; "
     "options follow '?' joined by '&', e.g. maze:medium?start=random&distractors=16"
 )
 
