@@ -200,7 +200,7 @@ def test_foreign_torch_files_are_refused(tmp_path, tiny_dataset, encoder_file):
         (["--hidden", "256,x"], "--hidden"),
         (["--val-frac", "1.5"], "--val-frac"),
         (["--epochs", "0"], "--epochs"),
-        (["--method", "hilbert"], "--method must be one of tdrp, qrl"),
+        (["--method", "hilbert"], "--method must be one of tdrp, qrl, vae, contrastive, identity"),
     ],
 )
 def test_bad_fit_options(tmp_path, tiny_dataset, args, problem):

@@ -70,9 +70,7 @@ def test_same_seed_same_weights():
 
 def test_qrl_encoder_is_a_drop_in_for_goals_shape_and_eval(tmp_path, tiny_dataset):
     enc = tmp_path / "qrl.pt"
-    fit = run_tdrp(
-        "fit-encoder", tiny_dataset, "-o", enc, "--method", "qrl", "--step", "10", "--epochs", "5", "--json"
-    )
+    fit = run_tdrp("fit-encoder", tiny_dataset, "-o", enc, "--method", "qrl", "--step", "10", "--epochs", "5", "--json")
     assert fit.code == 0, fit.stderr
     assert torch.load(enc, weights_only=True)["method"] == "qrl"
     goals, reward = tmp_path / "goals.pt", tmp_path / "reward.pt"

@@ -14,22 +14,34 @@ def fit_encoder_command(
     data: DataArg,
     output: Annotated[Path, typer.Option("-o", "--output", help="Encoder file to write (.pt).")],
     method: Annotated[
-        str, typer.Option(help="tdrp: the paper's loss (Eq. 2); qrl: shortest-path distance stitched across episodes.")
+        str,
+        typer.Option(
+            help="tdrp: the paper's loss (Eq. 2); qrl: shortest-path distance stitched across episodes; "
+            "baselines: vae (the posterior mean), contrastive (CURL-style InfoNCE on noisy views), "
+            "identity (normalised observations, nothing trained)."
+        ),
     ] = "tdrp",
     step: Annotated[
         int,
         typer.Option(
             help="tdrp: positives s_{t+1..t+step}, negatives s_{t+step+1..t+2*step}; "
-            "qrl: transitions per unit of distance."
+            "qrl: transitions per unit of distance; unused by the baselines."
         ),
     ] = 50,
     dim: Annotated[int, typer.Option(help="Embedding dimension.")] = 32,
     hidden: Annotated[str, typer.Option(help="Hidden layer sizes, comma-separated.")] = "256,256",
     activation: Annotated[str, typer.Option(help="relu, silu, elu or tanh.")] = "silu",
     epochs: Annotated[
-        int | None, typer.Option(help="Passes over the data (every state an anchor once each) [tdrp 20, qrl 200].")
+        int | None,
+        typer.Option(
+            help="Passes over the data (every state an anchor once each) "
+            "[tdrp 20, qrl 200, vae 100, contrastive 120; identity none]."
+        ),
     ] = None,
-    batch: Annotated[int | None, typer.Option(help="Anchors per gradient step [tdrp 4096, qrl 1024].")] = None,
+    batch: Annotated[
+        int | None,
+        typer.Option(help="Anchors per gradient step [tdrp 4096, qrl 1024, vae 256, contrastive 512; identity none]."),
+    ] = None,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
     val_frac: Annotated[float, typer.Option(help="Fraction of episodes held out for validation.")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the split, the initial weights and the batches.")] = 0,
@@ -37,9 +49,10 @@ def fit_encoder_command(
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states.
+    """Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states (or fit a baseline).
 
-    Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks).
+    Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks), except
+    --method vae and contrastive, whose extra weights train in one process.
     """
     from tdrp_cli.encoder.distributed import init_from_env, is_main, shutdown
     from tdrp_cli.encoder.fit import EpochReport, FitConfig

@@ -1,30 +1,57 @@
 """Fit phi on logged trajectories (single process, or DDP under torchrun), with the paper's loss
-(`--method tdrp`) or the stitched shortest-path objective (`--method qrl`, encoder/qrl.py)."""
+(`--method tdrp`), the stitched shortest-path objective (`--method qrl`, encoder/qrl.py), or one
+of the paper's baselines: a VAE (encoder/vae.py), CURL-style InfoNCE (encoder/contrastive.py) or
+the normalised observations themselves (`--method identity`, nothing trained).
+
+Every method writes the same encoder file. Under torchrun each rank trains on its share of the
+episodes; vae and contrastive train in one process only, since their extra weights (decoder,
+bilinear W) sit outside the DDP-wrapped encoder and the VAE reads phi's hidden layer directly.
+"""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import numpy as np
 import torch
 import torch.distributed as dist
 
 from tdrp_cli.data.reader import Dataset
+from tdrp_cli.encoder.contrastive import ContrastiveObjective
 from tdrp_cli.encoder.distributed import rank_and_world
 from tdrp_cli.encoder.loss import WindowPlan, banded_loss, plan_windows
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.encoder.qrl import QrlObjective
+from tdrp_cli.encoder.vae import VaeObjective
 from tdrp_cli.errors import DatasetError, OptionError
 
-# The sampled objective needs many more, smaller steps than the paper's windowed loss.
-METHOD_DEFAULTS = {"tdrp": {"epochs": 20, "batch": 4096}, "qrl": {"epochs": 200, "batch": 1024}}
+# The sampled objectives need many more, smaller steps than the paper's windowed loss. The
+# baselines' defaults fit maze:medium's 27k states in about a minute on one thread.
+METHOD_DEFAULTS = {
+    "tdrp": {"epochs": 20, "batch": 4096},
+    "qrl": {"epochs": 200, "batch": 1024},
+    "vae": {"epochs": 100, "batch": 256},
+    "contrastive": {"epochs": 120, "batch": 512},
+    "identity": {"epochs": 0, "batch": 0},  # nothing is trained
+}
+SINGLE_PROCESS = ("vae", "contrastive")
+
+
+def check_world(method: str, world: int) -> None:
+    """Refuse torchrun for the methods that train in one process (see the module docstring)."""
+    if world > 1 and method in SINGLE_PROCESS:
+        raise OptionError(f"--method {method} trains in one process; torchrun runs tdrp, qrl and identity")
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Training options of `tdrp fit-encoder`; every field is a command-line option."""
+    """Training options of `tdrp fit-encoder`; every field is a command-line option.
+
+    `--method identity` trains nothing: its epochs and batch are 0 whatever was asked, so the
+    file records what was done."""
 
     step: int = 50
     dim: int = 32
@@ -42,14 +69,15 @@ class FitConfig:
         if self.method not in METHOD_DEFAULTS:
             raise OptionError(f"--method must be one of {', '.join(METHOD_DEFAULTS)}, not {self.method!r}")
         for name in ("epochs", "batch"):
-            if getattr(self, name) is None:
+            if getattr(self, name) is None or self.method == "identity":
                 object.__setattr__(self, name, METHOD_DEFAULTS[self.method][name])
+        trained = self.method != "identity"
         checks = [
             (self.step >= 1, "--step must be >= 1"),
             (self.dim >= 1, "--dim must be >= 1"),
             (all(h >= 1 for h in self.hidden), "--hidden sizes must be >= 1"),
-            (self.epochs >= 1, "--epochs must be >= 1"),
-            (self.batch >= 1, "--batch must be >= 1"),
+            (self.epochs >= 1 or not trained, "--epochs must be >= 1"),
+            (self.batch >= 1 or not trained, "--batch must be >= 1"),
             (self.lr > 0, "--lr must be > 0"),
             (0 <= self.val_frac < 1, "--val-frac must be in [0, 1)"),
         ]
@@ -134,6 +162,22 @@ def mean_loss(
     return total / count.clamp(min=1)
 
 
+class Objective(Protocol):
+    """What `Trainer` drives: an epoch of (loss summed over n items, n) per gradient step."""
+
+    def set_data(self, train: EpisodeStates) -> None: ...
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        """Weights of the objective itself (heads, decoder), trained by the encoder's Adam."""
+        ...
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]: ...
+
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float: ...
+
+
 class TdrpObjective:
     """The paper's Eq. 2: an epoch makes every state an anchor once, in windows of its episode."""
 
@@ -146,6 +190,9 @@ class TdrpObjective:
         self.anchors = self.config.anchors_per_window(self.all_max(int(train.sizes.max())))
         self.windows_per_batch = max(1, self.config.batch // self.anchors)
         self.states = torch.from_numpy(train.states)
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        return []
 
     def epoch(
         self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
@@ -172,6 +219,9 @@ class QrlEpochs:
     def set_data(self, train: EpisodeStates) -> None:
         self.objective.set_data(train)
 
+    def parameters(self) -> list[torch.nn.Parameter]:
+        return []  # the multipliers have their own (ascent) optimiser
+
     def epoch(
         self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
     ) -> Iterator[tuple[torch.Tensor, int]]:
@@ -181,6 +231,24 @@ class QrlEpochs:
 
     def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
         return self.objective.validation(encoder, val)
+
+
+class Untrained:
+    """`--method identity`: no loss, no steps; only the normaliser comes from the data."""
+
+    def set_data(self, train: EpisodeStates) -> None:
+        pass
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        return []
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        return iter(())
+
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
+        return float("nan")
 
 
 @dataclass
@@ -201,21 +269,35 @@ class Trainer:
         self.config = config
         self.train, self.val = train, val
         self.rank, self.world = rank_and_world()
+        check_world(config.method, self.world)
         torch.manual_seed(config.seed)
         if encoder is None:
-            encoder = Encoder(EncoderConfig(train.states.shape[1], config.dim, config.hidden, config.activation))
+            kind = "identity" if config.method == "identity" else "mlp"
+            obs_dim = train.states.shape[1]
+            encoder = Encoder(EncoderConfig(obs_dim, config.dim, config.hidden, config.activation, kind))
             encoder.set_normaliser(*self._moments(train.states))
         self.encoder = encoder  # given: keep training it (online TDRP), normaliser unchanged
+        self.objective = self._objective(train)
+        weights = [*self.encoder.parameters(), *self.objective.parameters()]
+        if not weights and config.method != "identity":
+            raise OptionError("the identity encoder has no weights to train")
         self.model: torch.nn.Module = self.encoder
-        if self.world > 1:  # DDP broadcasts rank 0's initial weights and averages gradients
+        if self.world > 1 and weights:  # DDP broadcasts rank 0's initial weights and averages gradients
             self.model = torch.nn.parallel.DistributedDataParallel(self.encoder)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.optimizer = torch.optim.Adam(weights, lr=config.lr) if weights else None
         self.rng = np.random.default_rng([config.seed, self.rank])
-        self.objective: TdrpObjective | QrlEpochs
-        if config.method == "qrl":
-            self.objective = QrlEpochs(config, train, self.world)
-        else:
-            self.objective = TdrpObjective(config, train, self._all_max)
+
+    def _objective(self, train: EpisodeStates) -> Objective:
+        method, config = self.config.method, self.config
+        if method == "qrl":
+            return QrlEpochs(config, train, self.world)
+        if method == "vae":
+            return VaeObjective(self.encoder, config.batch, train)
+        if method == "contrastive":
+            return ContrastiveObjective(self.encoder.config.out_dim, config.batch, train)
+        if method == "identity":
+            return Untrained()
+        return TdrpObjective(config, train, self._all_max)
 
     def set_data(self, train: EpisodeStates) -> None:
         """Train on other episodes from now on (online TDRP feeds the policy's recent ones)."""
@@ -256,6 +338,7 @@ class Trainer:
         self.model.train()
         total, count = 0.0, 0
         for loss_sum, n in self.objective.epoch(self.model, self.rng, self._same_length):
+            assert self.optimizer is not None, "an objective with no weights yielded a loss"
             self.optimizer.zero_grad(set_to_none=True)
             (loss_sum / n).backward()
             self.optimizer.step()
@@ -274,6 +357,7 @@ class Trainer:
         return self.objective.validation(self.encoder, self.val)
 
     def run(self, on_epoch: Callable[[EpochReport], None] | None = None) -> list[EpochReport]:
+        """One report per epoch; none for `--method identity` (config.epochs is 0)."""
         history = []
         for epoch in range(1, self.config.epochs + 1):
             started = time.perf_counter()

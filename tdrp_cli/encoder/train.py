@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.distributed import is_main, rank_and_world
-from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
+from tdrp_cli.encoder.fit import EpochReport, FitConfig, check_world, fit_encoder
 from tdrp_cli.encoder.io import save_encoder
 from tdrp_cli.encoder.metrics import evaluate
 from tdrp_cli.errors import DatasetError
@@ -34,6 +34,7 @@ def fit_and_save(
     `on_start` runs once the inputs are known to be good, before the first epoch.
     """
     check_new_output(output, force)
+    check_world(config.method, rank_and_world()[1])
     data = load_dataset(data_paths)
     if config.method == "qrl" and not data.episode_success.any():
         names = ", ".join(str(p) for p in data.shards)
@@ -41,15 +42,16 @@ def fit_and_save(
     if on_start is not None:
         on_start()
     result = fit_encoder(data, config, on_epoch)
-    last = result.history[-1]
+    last = result.history[-1] if result.history else None  # none: --method identity trains nothing
     metrics: dict[str, float] = {
-        "train_loss": last.train_loss,
+        **({"train_loss": last.train_loss} if last is not None else {}),
         "epochs": len(result.history),
-        "seconds": sum(r.seconds for r in result.history),
+        "seconds": sum((r.seconds for r in result.history), 0.0),
         "ranks": rank_and_world()[1],
     }
-    if last.val_loss is not None:
+    if last is not None and last.val_loss is not None:
         metrics["val_loss"] = last.val_loss
+    if len(result.val_episodes):
         held = evaluate(result.encoder, data.subset(result.val_episodes), seed=config.seed)
         metrics.update({f"val_{k}": v for k, v in held.items() if k.endswith("spearman")})
     if is_main():

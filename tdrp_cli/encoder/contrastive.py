@@ -1,0 +1,77 @@
+"""`--method contrastive`: CURL-style InfoNCE on noise-augmented states, a baseline.
+
+Two views of each state in a batch (Gaussian noise, per dimension NOISE_SCALE times the size
+of one logged transition) must pick each other out among the batch's other states, scored by a
+bilinear similarity z_a^T W z_p with a learned W (Laskin et al. 2020). The embedding becomes
+invariant at the scale of a few transitions and tells apart states further off, but, as with the
+VAE, nothing in the loss counts transitions.
+
+Unlike CURL the key encoder is phi itself, with gradients through both views: a momentum encoder
+stabilises keys that move with an RL agent's updates, which a fixed dataset does not need. W
+lives only here; the saved encoder is phi alone, in the paper's file format.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tdrp_cli.errors import DatasetError
+
+NOISE_SCALE = 3.0  # views differ by about this many transitions, per dimension
+VALIDATION_BATCHES = 4
+
+
+def transition_scale(train) -> torch.Tensor:
+    """Per dimension, the std of one logged transition s_{t+1} - s_t (as --method qrl measures it)."""
+    ends = np.repeat(train.starts + train.sizes, train.sizes)
+    anchors = np.flatnonzero(np.arange(len(train.states)) < ends - 1)
+    if len(anchors) == 0:
+        raise DatasetError("--method contrastive needs episodes of at least one transition")
+    moves = train.states[anchors + 1] - train.states[anchors]
+    return torch.from_numpy(moves.std(axis=0)).float()
+
+
+class ContrastiveObjective:
+    """InfoNCE over batches of states drawn uniformly; an epoch is ceil(states / batch) steps."""
+
+    def __init__(self, dim: int, batch: int, train):
+        self.batch = batch
+        self.W = nn.Parameter(torch.eye(dim))  # starts as the dot product
+        self.set_data(train)
+
+    def set_data(self, train) -> None:
+        self.states = torch.from_numpy(train.states)
+        self.noise_scale = NOISE_SCALE * transition_scale(train)
+
+    def parameters(self) -> list[nn.Parameter]:
+        return [self.W]
+
+    def loss_sum(self, model: nn.Module, states: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+        """Cross-entropy of each anchor's own positive among the batch's, summed over the batch."""
+        noise = torch.from_numpy(rng.standard_normal((2, *states.shape), dtype=np.float32)) * self.noise_scale
+        z_a, z_p = model(torch.cat([states + noise[0], states + noise[1]])).chunk(2)
+        return F.cross_entropy(z_a @ self.W @ z_p.T, torch.arange(len(states)), reduction="sum")
+
+    def epoch(
+        self, model: nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        updates = same_length(max(1, int(np.ceil(len(self.states) / self.batch))))
+        for _ in range(updates):
+            index = torch.from_numpy(rng.integers(len(self.states), size=self.batch))
+            yield self.loss_sum(model, self.states[index], rng), self.batch
+
+    @torch.no_grad()
+    def validation(self, encoder: nn.Module, val) -> float:
+        """Mean InfoNCE on a fixed sample of held-out batches of the training batch size."""
+        states = torch.from_numpy(val.states)
+        rng = np.random.default_rng(0)
+        total = 0.0
+        for _ in range(VALIDATION_BATCHES):
+            index = torch.from_numpy(rng.integers(len(states), size=self.batch))
+            total += float(self.loss_sum(encoder, states[index], rng)) / self.batch
+        return total / VALIDATION_BATCHES
