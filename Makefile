@@ -45,10 +45,12 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_data.py
 	$(BIN)/python bench/bench_encoder.py
 
-# Long: distance quality at several steps (minutes) and the PPO shaping comparison (about an hour).
+# Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
+# comparisons on maze:medium and maze:detour (about an hour each on 2 cores).
 bench-research: $(STAMP)
 	$(BIN)/python bench/bench_distance.py
-	$(BIN)/python bench/bench_shaping.py
+	$(BIN)/python bench/bench_shaping.py --maze medium
+	$(BIN)/python bench/bench_shaping.py --maze detour --arms raw,euclidean,tdrp,qrl,true --skip-overhead
 	$(BIN)/python bench/bench_presets.py
 
 lint: $(STAMP)

@@ -114,6 +114,7 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
 
 def run(arm: Arm, env: str, seed: int, steps: int, tag: str) -> tuple[dict, float]:
     run_dir = OUT / env.split(":")[1] / f"{tag}-seed{seed}"
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
     if (run_dir / "summary.json").exists():
         return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
     config = TrainConfig(

@@ -40,3 +40,15 @@ def test_ground_truth_spearman_with_distractors(tmp_path):
     assert report["tdrp_truth_spearman_moving"] >= report["raw_truth_spearman_moving"] + 0.1, report
     # the target is +0.1 here too; measured +0.085 to +0.106 over seeds and epochs (issue note)
     assert report["tdrp_truth_spearman_still"] >= report["raw_truth_spearman_still"] + 0.05, report
+
+
+@pytest.mark.parametrize("maze", ["medium", "detour"])
+def test_qrl_descent_reaches_the_goal_from_most_of_the_maze(tmp_path, maze):
+    """Issue 6's target: steepest descent on the qrl distance reaches the goal from >= 80% of the
+    free space, held out, where the paper's loss and plain x-y distance do not."""
+    train = load_dataset(SHIPPED.with_name(f"maze-{maze}-expert.mcap"))
+    held = expert_data(tmp_path, f"maze:{maze}?start=random", 100, 1000)
+    encoder = fit_encoder(train, FitConfig(method="qrl", step=25, val_frac=0.0)).encoder
+    report = evaluate(encoder, held, parse_env_spec(f"maze:{maze}"))
+    assert report["tdrp_descent"] >= 0.8, report
+    assert report["tdrp_descent"] > report["xy_descent"] + 0.2, report

@@ -95,24 +95,37 @@ def maze_layout_for(spec: EnvSpec) -> MazeLayout:
     return MazeLayout.load(spec.name)
 
 
+DISTRACTOR_DRAWS = 5
+
+
 def maze_truth(
     encoder: Encoder, centres: np.ndarray, grid: FreeSpaceGrid, data: Dataset, rng: np.random.Generator
 ) -> MazeTruth:
+    """Figures over the grid. Distractor dimensions get fresh noise at every point; since one
+    draw can make or break a descent, with distractors the descent figures are the mean over
+    DISTRACTOR_DRAWS draws (the Spearman figures and the pictures use the first)."""
     names = data.meta.obs_names
-    still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
-    z_still = encoder.encode(still)
-    dist_still = goal_distance(z_still, centres)
-    at_goal = maze_observations(names, grid.goal_xy[None], np.zeros((1, 2)), grid.goal_xy, rng)
-    dist_goal = np.linalg.norm(z_still - encoder.encode(at_goal), axis=1)
+    draws = DISTRACTOR_DRAWS if any(n.startswith("distractor[") for n in names) else 1
+    set_descents, goal_descents = [], []
+    for draw in range(draws):
+        still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
+        z_still = encoder.encode(still)
+        at_goal = maze_observations(names, grid.goal_xy[None], np.zeros((1, 2)), grid.goal_xy, rng)
+        to_set = goal_distance(z_still, centres)
+        to_goal = np.linalg.norm(z_still - encoder.encode(at_goal), axis=1)
+        set_descents.append(grid.descent_fraction(to_set))
+        goal_descents.append(grid.descent_fraction(to_goal))
+        if draw == 0:
+            dist_still, dist_goal = to_set, to_goal
     velocities = data.obs[rng.integers(data.num_steps, size=len(grid.xy))][:, velocity_columns(names)]
     moving = maze_observations(names, grid.xy, velocities, grid.goal_xy, rng)
     dist_moving = goal_distance(encoder.encode(moving), centres)
     return MazeTruth(
         spearman(dist_still, grid.geodesic),
         spearman(dist_moving, grid.geodesic),
-        grid.descent_fraction(dist_still),
+        float(np.mean(set_descents)),
         spearman(dist_goal, grid.geodesic),
-        grid.descent_fraction(dist_goal),
+        float(np.mean(goal_descents)),
         dist_still,
         dist_goal,
     )
