@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 200 --num-envs 2 --seed 0 -o $(DEMO)/expert
 	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 50 --seed 1000 -o $(DEMO)/held-out.mcap
 	$(BIN)/tdrp info $(DEMO)/expert
-	$(BIN)/tdrp fit-encoder $(DEMO)/expert --step 25 --epochs 20 -o $(DEMO)/encoder.pt
+	$(BIN)/tdrp fit-encoder $(DEMO)/expert --step 25 -o $(DEMO)/encoder.pt
 	$(BIN)/tdrp eval-encoder $(DEMO)/encoder.pt $(DEMO)/held-out.mcap --env maze:medium
 	$(BIN)/tdrp viz --landscape $(DEMO)/encoder.pt $(DEMO)/held-out.mcap --env maze:medium -o $(DEMO)/landscape.png
 	$(BIN)/tdrp goals $(DEMO)/encoder.pt $(DEMO)/expert -o $(DEMO)/goals.pt

@@ -52,7 +52,7 @@ def bench_loss(step: int, obs_dim: int) -> None:
     torch.manual_seed(0)
     encoder = Encoder(EncoderConfig(obs_dim))
     small = synthetic_states(2 * 300, obs_dim, 300, seed=1)  # the plain form is slow: two episodes
-    anchors = FitConfig(step=step).anchors_per_window(300)
+    anchors = FitConfig(method="tdrp", step=step).anchors_per_window(300)
 
     def banded() -> None:
         encoder.zero_grad()
@@ -83,7 +83,7 @@ def bench_loss(step: int, obs_dim: int) -> None:
 def bench_epoch(states: int, step: int, obs_dim: int, episode_len: int) -> None:
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     data = synthetic_states(states, obs_dim, episode_len)
-    trainer = Trainer(FitConfig(step=step, epochs=1), data, None)
+    trainer = Trainer(FitConfig(method="tdrp", step=step, epochs=1), data, None)
     start = time.perf_counter()
     trainer.train_epoch()
     seconds = time.perf_counter() - start

@@ -34,7 +34,7 @@ def main() -> None:
     args = parser.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
-    encoder = fit_encoder(data, FitConfig(step=25, epochs=20, val_frac=0.0)).encoder
+    encoder = fit_encoder(data, FitConfig(method="tdrp", step=25, epochs=20, val_frac=0.0)).encoder
     goals = make_goals(encoder, data)
     arms = [
         ("paper PPO (Table 3), shaping 0.5", PAPER, 0.5),

@@ -189,7 +189,7 @@ def main() -> None:
 def overhead(steps: int) -> None:
     """Wall time of the same run with a TDRP reward model at lambda = 0 (same dynamics as raw)."""
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
-    encoder = fit_encoder(data, FitConfig(step=25, epochs=1, val_frac=0.0)).encoder
+    encoder = fit_encoder(data, FitConfig(method="tdrp", step=25, epochs=1, val_frac=0.0)).encoder
     silent = reward_model(encoder, data, "paper", "maze:medium")
     silent.lam = 0.0
     times = {}

@@ -23,7 +23,8 @@ def expert_data(tmp_path, spec: str, episodes: int, seed: int):
 def test_ground_truth_spearman_on_maze_medium(tmp_path):
     train = load_dataset(SHIPPED)  # 200 random-start expert episodes, seed 0
     held = expert_data(tmp_path, "maze:medium?start=random", 100, 1000)
-    report = evaluate(fit_encoder(train, FitConfig(step=50, epochs=20)).encoder, held, parse_env_spec("maze:medium"))
+    encoder = fit_encoder(train, FitConfig(method="tdrp", step=50, epochs=20)).encoder
+    report = evaluate(encoder, held, parse_env_spec("maze:medium"))
     for key in ("truth_spearman_still", "truth_spearman_moving"):
         assert report[f"tdrp_{key}"] >= 0.93, report
         assert report[f"tdrp_{key}"] > report[f"raw_{key}"], report
@@ -33,7 +34,7 @@ def test_ground_truth_spearman_with_distractors(tmp_path):
     spec = "maze:medium?start=random&distractors=16"
     train = expert_data(tmp_path, spec, 200, 0)
     held = expert_data(tmp_path, spec, 100, 1000)
-    encoder = fit_encoder(train, FitConfig(step=50, epochs=20)).encoder
+    encoder = fit_encoder(train, FitConfig(method="tdrp", step=50, epochs=20)).encoder
     report = evaluate(encoder, held, parse_env_spec("maze:medium?distractors=16"))
     for key in ("truth_spearman_still", "truth_spearman_moving"):
         assert report[f"tdrp_{key}"] >= 0.9, report

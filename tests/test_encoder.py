@@ -53,12 +53,12 @@ def test_banded_loss_equals_plain_eq2_with_gradients(sizes, step, anchors):
 
 def test_same_seed_same_weights_and_training_lowers_the_loss():
     data = load_dataset(SHIPPED).subset(np.arange(40))
-    config = FitConfig(step=10, dim=8, hidden=(32, 32), epochs=3, seed=5)
+    config = FitConfig(method="tdrp", step=10, dim=8, hidden=(32, 32), epochs=3, seed=5)
     first, second = fit_encoder(data, config), fit_encoder(data, config)
     for key, value in first.encoder.state_dict().items():
         assert torch.equal(value, second.encoder.state_dict()[key]), key
     assert first.history[-1].train_loss < first.history[0].train_loss
-    other = fit_encoder(data, FitConfig(step=10, dim=8, hidden=(32, 32), epochs=3, seed=6))
+    other = fit_encoder(data, FitConfig(method="tdrp", step=10, dim=8, hidden=(32, 32), epochs=3, seed=6))
     assert not torch.equal(other.encoder.net[0].weight, first.encoder.net[0].weight)
     assert len(first.val_episodes) == 4 and not set(first.val_episodes) & set(first.train_episodes)
 
@@ -71,6 +71,8 @@ def encoder_file(tmp_path_factory, tiny_dataset):
         tiny_dataset,
         "-o",
         out,
+        "--method",
+        "tdrp",
         "--step",
         "10",
         "--epochs",

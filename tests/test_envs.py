@@ -73,7 +73,7 @@ def test_maze_env_contract():
 
 def test_start_random_covers_free_cells_and_fixed_keeps_s():
     layout = maze_layout_of(make_env("maze:medium"))
-    for mode, expected in (("fixed", {layout.start_cells[0]}), ("random", set(layout.free_cells) - {layout.goal_cell})):
+    for mode, expected in (("fixed", {layout.start_cells[0]}), ("random", set(layout.free_cells))):  # goal cell too
         env = make_env(f"maze:medium?start={mode}")
         cells = set()
         for seed in range(300):

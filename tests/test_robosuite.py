@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import csv
+import json
+
 import numpy as np
 import pytest
 from conftest import run_tdrp
@@ -60,3 +63,71 @@ def test_scripted_expert_success_rate(task):
     expert = make_expert(env)
     successes = sum(bool(rollout(env, expert, seed, seed).success.any()) for seed in range(20))
     assert successes / 20 >= 0.6
+
+
+@pytest.mark.slow
+def test_door_training_with_a_reward_model_from_expert_demos(tmp_path):
+    """Expert demos -> encoder -> goals -> reward model -> a short PPO run -> evaluate, all real commands."""
+    data = tmp_path / "door.mcap"
+    collected = run_tdrp(
+        "collect", "robosuite:Door", "--policy", "expert", "--episodes", "6", "--seed", "0", "-o", data, "--json"
+    )
+    assert collected.code == 0, collected.stderr
+    assert collected.json()["episodes"] == 6 and not collected.json()["interrupted"]
+    info = run_tdrp("info", data, "--json")
+    assert info.code == 0, info.stderr
+    info = info.json()
+    assert info["episodes"] == 6 and info["successes"] >= 1 and 0 < info["success_rate"] <= 1
+    assert info["obs_dim"] == 64 and info["env_specs"] == ["robosuite:Door"]
+
+    enc, goals, reward = tmp_path / "enc.pt", tmp_path / "goals.pt", tmp_path / "reward.pt"
+    fitted = run_tdrp("fit-encoder", data, "-o", enc, "--step", "10", "--epochs", "30", "--json")
+    assert fitted.code == 0, fitted.stderr
+    assert enc.exists()
+    clustered = run_tdrp("goals", enc, data, "-o", goals, "--clusters", "3", "--json")
+    assert clustered.code == 0, clustered.stderr
+    assert clustered.json()["centres"] == 3 and clustered.json()["states"] == info["successes"]
+    shaped = run_tdrp("shape", enc, goals, "-o", reward, "--preset", "Door", "--json")
+    assert shaped.code == 0, shaped.stderr
+    assert shaped.json()["lambda"] == 0.05 and shaped.json()["obs_dim"] == 64
+
+    run = tmp_path / "run"
+    trained = run_tdrp(
+        "train",
+        "robosuite:Door",
+        "-o",
+        run,
+        "--reward-model",
+        reward,
+        "--timesteps",
+        "2048",
+        "--num-envs",
+        "2",
+        "--seed",
+        "0",
+        "--json",
+        timeout=1200,
+    )
+    assert trained.code == 0, trained.stderr
+    summary = trained.json()
+    assert summary["timesteps"] == 2048 and not summary["interrupted"]
+    assert summary["episodes"] >= 4  # each env runs 1024 steps with a 500-step horizon
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    steps_per_second = summary["timesteps"] / summary["seconds"]
+    assert steps_per_second > 0
+    assert (run / "policy.zip").exists()
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "paper" and config["ppo"]["n_steps"] == 32 and config["ppo"]["num_envs"] == 2
+    assert config["reward"]["lambda"] == 0.05
+    with open(run / "curve.csv", newline="") as stream:
+        curve = list(csv.DictReader(stream))
+    assert len(curve) == 32 and int(curve[-1]["timesteps"]) == 2048  # one row per 64-step rollout
+    with open(run / "progress.csv", newline="") as stream:
+        progress = list(csv.DictReader(stream))
+    assert progress and all(float(row["time/fps"]) > 0 for row in progress)
+    assert 0.0 <= float(progress[-1]["tdrp/success_rate"]) <= 1.0
+
+    evaluated = run_tdrp("evaluate", "robosuite:Door", run / "policy.zip", "--episodes", "2", "--json", timeout=600)
+    assert evaluated.code == 0, evaluated.stderr
+    result = evaluated.json()
+    assert result["episodes"] == 2 and 0.0 <= result["success_rate"] <= 1.0

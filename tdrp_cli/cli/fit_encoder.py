@@ -20,7 +20,7 @@ def fit_encoder_command(
             "baselines: vae (the posterior mean), contrastive (CURL-style InfoNCE on noisy views), "
             "identity (normalised observations, nothing trained)."
         ),
-    ] = "tdrp",
+    ] = "qrl",
     step: Annotated[
         int,
         typer.Option(

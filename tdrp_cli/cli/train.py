@@ -95,6 +95,7 @@ def train_command(
         "raw_return": summary.raw_return,
         "shaped_return": summary.shaped_return,
         "seconds": round(summary.seconds, 2),
+        "steps_per_second": round(summary.timesteps / max(summary.seconds, 1e-9), 1),
         "interrupted": summary.interrupted,
     }
     if json_out:
@@ -104,7 +105,7 @@ def train_command(
             f"{'interrupted: ' if summary.interrupted else ''}{summary.timesteps} steps, "
             f"{summary.episodes} episodes, success {summary.success_rate:.1%} (last 100), raw return "
             f"{summary.raw_return:.3f}, shaped {summary.shaped_return:.3f} -> {summary.run_dir} "
-            f"({summary.seconds:.0f} s)"
+            f"({summary.seconds:.0f} s, {result['steps_per_second']:.0f} steps/s)"
         )
     if summary.interrupted:
         sys.exit(INTERRUPTED)

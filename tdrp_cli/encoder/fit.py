@@ -63,7 +63,7 @@ class FitConfig:
     val_frac: float = 0.1
     seed: int = 0
     only_success: bool = False
-    method: str = "tdrp"
+    method: str = "qrl"  # measured default: see the README, "The encoder"
 
     def __post_init__(self) -> None:
         if self.method not in METHOD_DEFAULTS:

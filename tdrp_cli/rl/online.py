@@ -95,6 +95,7 @@ class OnlineTDRP(BaseCallback):
             encoder = copy.deepcopy(self.initial.encoder) if self.initial is not None else None
             step = self.initial.step if self.initial is not None and self.initial.step else self.options.step
             config = FitConfig(
+                method="tdrp",  # Algorithm 1: the paper's loss on the policy's own episodes
                 step=step,
                 epochs=self.options.epochs,
                 seed=self.seed,

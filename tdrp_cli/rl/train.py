@@ -139,7 +139,9 @@ def _prepare_run_dir(config: TrainConfig) -> None:
 def _write_records(config: TrainConfig, reward_header: dict | None) -> None:
     run = config.run_dir
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    resolved = {**config.to_dict(), "reward": reward_header, "started": stamp}
+    # what PPO was given, after the preset's caps (batch_size <= n_steps * num_envs)
+    used = {k: v for k, v in config.ppo.ppo_kwargs().items() if k != "policy_kwargs"}
+    resolved = {**config.to_dict(), "ppo_used": used, "reward": reward_header, "started": stamp}
     name = "config.json" if not config.resume else f"config.resume-{stamp.replace(':', '')}.json"
     (run / name).write_text(json.dumps(resolved, indent=2) + "\n")
     with open(run / "command.txt", "a") as stream:
