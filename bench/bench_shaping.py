@@ -84,7 +84,7 @@ def reward_model(encoder: Encoder, data, form: str, env: str) -> RewardModel:
     )
 
 
-ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "true")
+ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "qrl-potential", "true")
 
 
 def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
@@ -107,6 +107,9 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
             f"TDRP step {step}, potential form", reward_model(encoder("tdrp"), data, "potential", env)
         ),
         "qrl": lambda: Arm(f"QRL step {step}, paper form", reward_model(encoder("qrl"), data, "paper", env)),
+        "qrl-potential": lambda: Arm(
+            f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
+        ),
         "true": lambda: Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start, env)),
     }
     return [makers[name]() for name in chosen]

@@ -113,12 +113,12 @@ def test_door_training_with_a_reward_model_from_expert_demos(tmp_path):
     assert summary["timesteps"] == 2048 and not summary["interrupted"]
     assert summary["episodes"] >= 4  # each env runs 1024 steps with a 500-step horizon
     assert 0.0 <= summary["success_rate"] <= 1.0
-    steps_per_second = summary["timesteps"] / summary["seconds"]
-    assert steps_per_second > 0
+    assert summary["steps_per_second"] > 0
     assert (run / "policy.zip").exists()
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "paper" and config["ppo"]["n_steps"] == 32 and config["ppo"]["num_envs"] == 2
     assert config["reward"]["lambda"] == 0.05
+    assert config["ppo_used"]["batch_size"] == 64  # the preset's 512, capped at n_steps * num_envs
     with open(run / "curve.csv", newline="") as stream:
         curve = list(csv.DictReader(stream))
     assert len(curve) == 32 and int(curve[-1]["timesteps"]) == 2048  # one row per 64-step rollout
