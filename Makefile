@@ -50,7 +50,7 @@ bench: $(STAMP)
 bench-research: $(STAMP)
 	$(BIN)/python bench/bench_distance.py
 	$(BIN)/python bench/bench_shaping.py --maze medium
-	$(BIN)/python bench/bench_shaping.py --maze detour --arms raw,euclidean,tdrp,qrl,true --skip-overhead
+	$(BIN)/python bench/bench_shaping.py --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
 	$(BIN)/python bench/bench_presets.py
 
 lint: $(STAMP)

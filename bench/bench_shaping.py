@@ -1,6 +1,7 @@
 """Shaping comparison on a maze (fixed start, sparse reward; `--maze medium|detour`), several
 seeds, in one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper's TDRP
-reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`); and a
+reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`), also fitted
+with random-action episodes added (`qrl-mixed`); and a
 reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the
 shipped random-start expert data of that maze. Prints success at 50k/100k/300k steps and the
 steps to first reach 80%, writes a PNG of success against steps, and times `train` with the
@@ -22,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from tdrp_cli.collect import CollectConfig, collect  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
@@ -84,7 +86,16 @@ def reward_model(encoder: Encoder, data, form: str, env: str) -> RewardModel:
     )
 
 
-ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "qrl-potential", "true")
+ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "qrl-potential", "qrl-mixed", "true")
+
+
+def random_episodes(maze: str) -> Path:
+    """200 random-action episodes of 100 steps from random starts: data off the experts' paths."""
+    path = OUT / f"{maze}-random.mcap"
+    if not path.exists():
+        spec = f"maze:{maze}?start=random&max_steps=100"
+        collect(CollectConfig(spec, path, policy="random", episodes=200, seed=5000))
+    return path
 
 
 def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
@@ -107,6 +118,18 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
             f"TDRP step {step}, potential form", reward_model(encoder("tdrp"), data, "potential", env)
         ),
         "qrl": lambda: Arm(f"QRL step {step}, paper form", reward_model(encoder("qrl"), data, "paper", env)),
+        "qrl-mixed": lambda: Arm(
+            f"QRL step {step}, expert + random data",
+            reward_model(
+                fit_encoder(
+                    load_dataset([ROOT / "datasets" / f"maze-{maze}-expert.mcap", random_episodes(maze)]),
+                    FitConfig(method="qrl", step=step, val_frac=0.0),
+                ).encoder,
+                data,
+                "paper",
+                env,
+            ),
+        ),
         "qrl-potential": lambda: Arm(
             f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
         ),
