@@ -20,33 +20,27 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tdrp_cli.encoder.episodes import EpisodeStates, uniform_batches
 from tdrp_cli.errors import DatasetError
 
 NOISE_SCALE = 3.0  # views differ by about this many transitions, per dimension
 VALIDATION_BATCHES = 4
 
 
-def transition_scale(train) -> torch.Tensor:
-    """Per dimension, the std of one logged transition s_{t+1} - s_t (as --method qrl measures it)."""
-    ends = np.repeat(train.starts + train.sizes, train.sizes)
-    anchors = np.flatnonzero(np.arange(len(train.states)) < ends - 1)
-    if len(anchors) == 0:
-        raise DatasetError("--method contrastive needs episodes of at least one transition")
-    moves = train.states[anchors + 1] - train.states[anchors]
-    return torch.from_numpy(moves.std(axis=0)).float()
-
-
 class ContrastiveObjective:
     """InfoNCE over batches of states drawn uniformly; an epoch is ceil(states / batch) steps."""
 
-    def __init__(self, dim: int, batch: int, train):
+    def __init__(self, dim: int, batch: int, train: EpisodeStates):
         self.batch = batch
         self.W = nn.Parameter(torch.eye(dim))  # starts as the dot product
         self.set_data(train)
 
-    def set_data(self, train) -> None:
+    def set_data(self, train: EpisodeStates) -> None:
         self.states = torch.from_numpy(train.states)
-        self.noise_scale = NOISE_SCALE * transition_scale(train)
+        starts = train.transition_starts()
+        if len(starts) == 0:
+            raise DatasetError("--method contrastive needs episodes of at least one transition")
+        self.noise_scale = NOISE_SCALE * train.transition_scale(starts)
 
     def parameters(self) -> list[nn.Parameter]:
         return [self.W]
@@ -60,9 +54,7 @@ class ContrastiveObjective:
     def epoch(
         self, model: nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
     ) -> Iterator[tuple[torch.Tensor, int]]:
-        updates = same_length(max(1, int(np.ceil(len(self.states) / self.batch))))
-        for _ in range(updates):
-            index = torch.from_numpy(rng.integers(len(self.states), size=self.batch))
+        for index in uniform_batches(len(self.states), self.batch, rng, same_length):
             yield self.loss_sum(model, self.states[index], rng), self.batch
 
     @torch.no_grad()

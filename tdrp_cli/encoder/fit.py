@@ -22,6 +22,7 @@ import torch.distributed as dist
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.contrastive import ContrastiveObjective
 from tdrp_cli.encoder.distributed import rank_and_world
+from tdrp_cli.encoder.episodes import EpisodeStates
 from tdrp_cli.encoder.loss import WindowPlan, banded_loss, plan_windows
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.encoder.qrl import QrlObjective
@@ -92,34 +93,6 @@ class FitConfig:
 
     def to_dict(self) -> dict:
         return {**asdict(self), "hidden": list(self.hidden)}
-
-
-@dataclass(frozen=True)
-class EpisodeStates:
-    """s_0..s_T of every episode, concatenated (each episode's steps, then its final obs)."""
-
-    states: np.ndarray  # (sum(T+1), obs_dim)
-    starts: np.ndarray  # (E,)
-    sizes: np.ndarray  # (E,) T+1 states each
-    source: np.ndarray  # (E,) episode index in the dataset
-    success: np.ndarray | None = None  # (E,) bool, where known
-
-    @classmethod
-    def from_dataset(cls, data: Dataset, episodes: np.ndarray) -> EpisodeStates:
-        sizes = data.episode_lengths[episodes] + 1
-        states = np.empty((int(sizes.sum()), data.obs.shape[1]), np.float32)
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        for at, e in zip(starts.tolist(), episodes.tolist(), strict=True):
-            n = int(data.episode_lengths[e])
-            states[at : at + n] = data.obs[data.episode_slice(e)]
-            states[at + n] = data.final_obs[e]
-        return cls(states, starts, sizes.astype(np.int64), episodes, data.episode_success[episodes].astype(bool))
-
-    def __len__(self) -> int:
-        return len(self.sizes)
-
-    def episode(self, i: int) -> np.ndarray:
-        return self.states[self.starts[i] : self.starts[i] + self.sizes[i]]
 
 
 def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,7 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 
+from tdrp_cli.encoder.episodes import EpisodeStates
 from tdrp_cli.errors import DatasetError
 
 SLACK = 0.01  # mean squared violation each constraint may keep (QRL's epsilon)
@@ -45,25 +46,23 @@ CONSTRAINTS = ("transition", "goal", "smooth")
 class QrlObjective:
     """Sampled batches of the Lagrangian; `losses` yields one per gradient step of an epoch."""
 
-    def __init__(self, step: int, batch: int, train, world: int = 1):
+    def __init__(self, step: int, batch: int, train: EpisodeStates, world: int = 1):
         self.step, self.batch, self.world = step, batch, world
         self.raw_multipliers = torch.zeros(len(CONSTRAINTS), requires_grad=True)
         self.dual = torch.optim.Adam([self.raw_multipliers], lr=DUAL_LR)
         self.set_data(train)
 
-    def set_data(self, train) -> None:
+    def set_data(self, train: EpisodeStates) -> None:
         self.states = torch.from_numpy(train.states)
-        ends = train.starts + train.sizes
-        self.owner_end = np.repeat(ends, train.sizes)  # one past each state's episode
-        self.anchors = np.flatnonzero(np.arange(len(train.states)) < self.owner_end - 1)
+        self.owner_end = train.episode_end()
+        self.anchors = train.transition_starts()
         success = train.success if train.success is not None else np.zeros(len(train.sizes), bool)
-        self.goals = (ends - 1)[success]
+        self.goals = (train.starts + train.sizes - 1)[success]
         if len(self.goals) == 0:
             raise DatasetError("--method qrl needs successful episodes: their final states are the goal")
         if len(self.anchors) == 0:
             raise DatasetError("--method qrl needs episodes of at least one transition")
-        moves = train.states[self.anchors + 1] - train.states[self.anchors]
-        self.move_scale = torch.from_numpy(moves.std(axis=0)).float()  # one transition, per dimension
+        self.move_scale = train.transition_scale(self.anchors)
         self.saturation = 2.0 * float(train.sizes.max()) / self.step  # twice the longest episode
 
     def updates_per_epoch(self) -> int:
@@ -115,15 +114,13 @@ class QrlObjective:
             self.dual_step(violation)
 
     @torch.no_grad()
-    def validation(self, model: torch.nn.Module, val) -> float:
+    def validation(self, model: torch.nn.Module, val: EpisodeStates) -> float:
         """The Lagrangian on held-out episodes (same multipliers), over a fixed sample."""
-        held = QrlObjective.__new__(QrlObjective)
-        held.step, held.batch, held.world = self.step, self.batch, 1
-        held.raw_multipliers = self.raw_multipliers
         try:
-            held.set_data(val)
+            held = QrlObjective(self.step, self.batch, val)
         except DatasetError:
             return float("nan")
+        held.raw_multipliers = self.raw_multipliers
         rng = np.random.default_rng(0)
         return float(np.mean([float(held.lagrangian(model, rng)[0]) for _ in range(4)]))
 

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tdrp_cli.encoder.episodes import EpisodeStates, uniform_batches
 from tdrp_cli.encoder.model import ACTIVATIONS, Encoder
 
 BETA = 1.0  # weight of the KL term: the plain VAE (Kingma & Welling), not a beta-VAE variant
@@ -33,14 +34,14 @@ def decoder_mlp(dim: int, hidden: tuple[int, ...], obs_dim: int, activation: str
 class VaeObjective:
     """Reconstruction + BETA * KL on states drawn uniformly; an epoch is ceil(states / batch) steps."""
 
-    def __init__(self, encoder: Encoder, batch: int, train):
+    def __init__(self, encoder: Encoder, batch: int, train: EpisodeStates):
         config = encoder.config
         self.batch = batch
         self.log_var = nn.Linear(encoder.net[-1].in_features, config.dim)  # beside the mean layer
         self.decoder = decoder_mlp(config.dim, config.hidden, config.obs_dim, config.activation)
         self.set_data(train)
 
-    def set_data(self, train) -> None:
+    def set_data(self, train: EpisodeStates) -> None:
         self.states = torch.from_numpy(train.states)
 
     def parameters(self) -> list[nn.Parameter]:
@@ -62,9 +63,7 @@ class VaeObjective:
     def epoch(
         self, model: nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
     ) -> Iterator[tuple[torch.Tensor, int]]:
-        updates = same_length(max(1, int(np.ceil(len(self.states) / self.batch))))
-        for _ in range(updates):
-            index = torch.from_numpy(rng.integers(len(self.states), size=self.batch))
+        for index in uniform_batches(len(self.states), self.batch, rng, same_length):
             reconstruction, kl = self.terms(model, self.states[index], self._noise(rng, self.batch))
             yield (reconstruction + BETA * kl).sum(), self.batch
 
