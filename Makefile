@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO := demo
 
-.PHONY: install demo test test-slow bench bench-research lint datasets clean
+.PHONY: install demo test test-slow bench bench-paper bench-research lint datasets clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -44,6 +44,13 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_data.py
 	$(BIN)/python bench/bench_encoder.py
+
+# The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
+# PPO over 3 seeds for raw reward and each reward model on maze:medium with and without 16
+# distractor dims, and skill chaining through a waypoint; writes bench/RESULTS.md and its PNGs.
+# Hours on 2 cores; runs are cached in bench/out/paper, so an interrupted run resumes.
+bench-paper: $(STAMP)
+	$(BIN)/python bench/bench_paper.py
 
 # Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
 # comparisons on maze:medium and maze:detour (about an hour each on 2 cores).

@@ -337,3 +337,36 @@ def test_numpy_inference_equals_the_torch_encoder(activation):
     with torch.no_grad():
         expected = torch.cdist(encoder(torch.from_numpy(obs)), centres).min(dim=1).values.numpy()
     assert np.allclose(model.distance(obs), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_online_qrl_trains_on_the_logged_and_the_policys_episodes(models, tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    result = run_tdrp(
+        "train", ENV, "-o", run, "--timesteps", "1024", "--reward-model", models / "reward.pt", "--online",
+        "--online-method", "qrl", "--online-data", tiny_dataset, *TINY_PPO, "--json",
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    config = json.loads((run / "config.json").read_text())
+    assert config["online_options"] == {"method": "qrl", "data": [str(tiny_dataset)]}
+    updates = [row.split(",") for row in (run / "progress.csv").read_text().splitlines()]
+    column = updates[0].index("tdrp/online_updates")
+    assert max(float(r[column]) for r in updates[1:] if r[column]) >= 1  # every 4 rollouts, once an episode ended
+    initial, online = RewardModel.load(models / "reward.pt"), RewardModel.load(run / "reward-online.pt")
+    states = load_dataset(tiny_dataset).obs
+    assert not np.allclose(initial.encoder.encode(states), online.encoder.encode(states))
+    assert online.lam > 0 and online.centres.shape[1] == initial.centres.shape[1]
+
+
+def test_online_option_errors_name_the_problem_and_write_nothing(models, tmp_path):
+    other_env = tmp_path / "8d.mcap"
+    assert run_tdrp("collect", "maze:umaze", "--episodes", "1", "--max-steps", "5", "-o", other_env).code == 0
+    cases = [
+        (["--online", "--online-data", tmp_path / "nope.mcap"], "nope.mcap"),
+        (["--online", "--online-data", other_env], "8d.mcap: 8-d observations, the env gives 10-d"),
+        (["--online", "--online-method", "bogus"], "--online-method must be one of tdrp, qrl"),
+        (["--online-method", "qrl"], "--online-method: only with --online"),
+    ]
+    for i, (args, message) in enumerate(cases):
+        result = run_tdrp("train", ENV, "-o", tmp_path / f"run{i}", "--timesteps", "512", *args)
+        assert result.code == 2 and message in result.error_line(), result.stderr
+        assert not (tmp_path / f"run{i}").exists()

@@ -32,6 +32,15 @@ def train_command(
     online: Annotated[
         bool, typer.Option(help="Keep training the encoder on the policy's episodes (Algorithm 1).")
     ] = False,
+    online_method: Annotated[
+        str | None, typer.Option(help="Objective of the online updates: tdrp (Algorithm 1) or qrl.", show_default=False)
+    ] = None,
+    online_data: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Logged episodes the online encoder trains on beside the policy's (repeatable).", show_default=False
+        ),
+    ] = None,
     init_policy: Annotated[Path | None, typer.Option(help="Start from this policy (skill chaining).")] = None,
     checkpoint_every: Annotated[int, typer.Option(help="Env steps between checkpoints.")] = 50_000,
     vec_env: Annotated[str, typer.Option(help="subproc (SubprocVecEnv), dummy (one process) or auto.")] = "auto",
@@ -68,6 +77,11 @@ def train_command(
         reward_model=reward_model,
         init_policy=init_policy,
         online=online,
+        online_options={
+            k: v
+            for k, v in (("method", online_method), ("data", [str(p) for p in online_data or []] or None))
+            if v is not None
+        },
         checkpoint_every=checkpoint_every,
         resume=resume,
         vec_env=vec_env,

@@ -4,6 +4,13 @@ re-clustered; the shaped reward is swapped in place in the VecEnv wrapper.
 
 Works with an initial reward model (its encoder, lambda and raw goal states are the start) or
 without one (a fresh encoder; no shaping until the first success).
+
+`method` is the objective of those updates: `tdrp` (the paper's loss, as in Algorithm 1) or
+`qrl`. With qrl the policy's own episodes correct the distance where the policy goes and the
+logged data does not: a state the policy keeps visiting without reaching the goal is pushed up
+until its transitions stop it, so a false minimum the policy found stops being one. qrl needs
+successful episodes in its data, so it trains on logged episodes (`data`) beside the policy's,
+and waits for a first success if there are none.
 """
 
 from __future__ import annotations
@@ -17,7 +24,9 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
+from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer
+from tdrp_cli.errors import DatasetError, OptionError
 from tdrp_cli.goals import fit_centres, goal_distance
 from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel
 from tdrp_cli.reward.wrapper import ShapedReward
@@ -33,20 +42,49 @@ class OnlineOptions:
     clusters: int = 10
     lam: float | None = None  # default: the initial model's, else lambda * d(s_0) = 0.5
     form: str = "paper"
+    method: str = "tdrp"  # tdrp (Algorithm 1) or qrl
+    data: tuple[str, ...] = ()  # logged episodes trained on beside the policy's
+
+    def __post_init__(self) -> None:
+        if self.method not in ONLINE_METHODS:
+            raise OptionError(f"--online-method must be one of {', '.join(ONLINE_METHODS)}, not {self.method!r}")
+        object.__setattr__(self, "data", tuple(str(p) for p in self.data))
 
     @classmethod
     def from_dict(cls, values: dict) -> OnlineOptions:
         return cls(**{k: v for k, v in values.items() if v is not None})
 
 
+ONLINE_METHODS = ("tdrp", "qrl")
+
+
+def logged_episodes(paths: tuple[str, ...], obs_dim: int) -> EpisodeStates | None:
+    """The `--online-data` episodes, checked against the env before any run file is written."""
+    if not paths:
+        return None
+    data = load_dataset(list(paths))
+    if data.obs.shape[1] != obs_dim:
+        raise DatasetError(f"{paths[0]}: {data.obs.shape[1]}-d observations, the env gives {obs_dim}-d ones")
+    return EpisodeStates.from_dataset(data, np.flatnonzero(data.episode_lengths >= 1))
+
+
 class OnlineTDRP(BaseCallback):
-    def __init__(self, env: ShapedReward, initial: RewardModel | None, options: dict | None = None, seed: int = 0):
+    def __init__(
+        self,
+        env: ShapedReward,
+        initial: RewardModel | None,
+        options: dict | None = None,
+        seed: int = 0,
+        logged: EpisodeStates | None = None,
+    ):
         super().__init__()
         self.env = env
         self.options = OnlineOptions.from_dict(options or {})
         self.seed = seed
         self.initial = initial
+        self.logged = logged
         self.episodes: deque[np.ndarray] = deque(maxlen=self.options.buffer)
+        self.successes: deque[bool] = deque(maxlen=self.options.buffer)
         self.goals: deque[np.ndarray] = deque(maxlen=self.options.goal_states)
         if initial is not None and initial.goal_states is not None:
             self.goals.extend(initial.goal_states.numpy())
@@ -66,6 +104,7 @@ class OnlineTDRP(BaseCallback):
             if done:
                 final = np.asarray(infos[i]["terminal_observation"], np.float32)
                 self.episodes.append(np.stack([*self._open[i], final]))
+                self.successes.append(bool(infos[i].get("success")))
                 if infos[i].get("success"):
                     self.goals.append(final)
                 self._open[i] = [np.array(new_obs[i], np.float32)]
@@ -77,7 +116,10 @@ class OnlineTDRP(BaseCallback):
         self.rollouts += 1
         if self.rollouts % self.options.update_every or not self.episodes:
             return
-        self._update_encoder()
+        data = self._packed()
+        if self.options.method == "qrl" and not data.success.any():
+            return  # qrl's goal is the successful final states: nothing to measure against yet
+        self._update_encoder(data)
         if self.goals:
             self.env.set_model(self._reward_model())
         self.updates += 1
@@ -85,17 +127,21 @@ class OnlineTDRP(BaseCallback):
         self.logger.record("tdrp/goal_states", len(self.goals))
 
     def _packed(self) -> EpisodeStates:
-        sizes = np.array([len(e) for e in self.episodes], np.int64)
+        """The policy's recent episodes, after the logged ones if there are any."""
+        episodes, success = list(self.episodes), np.array(self.successes, bool)
+        if self.logged is not None:
+            episodes = [self.logged.episode(i) for i in range(len(self.logged))] + episodes
+            success = np.concatenate([self.logged.success, success])
+        sizes = np.array([len(e) for e in episodes], np.int64)
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        return EpisodeStates(np.concatenate(list(self.episodes)), starts, sizes, np.arange(len(sizes)))
+        return EpisodeStates(np.concatenate(episodes), starts, sizes, np.arange(len(sizes)), success)
 
-    def _update_encoder(self) -> None:
-        data = self._packed()
+    def _update_encoder(self, data: EpisodeStates) -> None:
         if self.trainer is None:
             encoder = copy.deepcopy(self.initial.encoder) if self.initial is not None else None
             step = self.initial.step if self.initial is not None and self.initial.step else self.options.step
             config = FitConfig(
-                method="tdrp",  # Algorithm 1: the paper's loss on the policy's own episodes
+                method=self.options.method,  # tdrp: Algorithm 1, the paper's loss on the policy's own episodes
                 step=step,
                 epochs=self.options.epochs,
                 seed=self.seed,

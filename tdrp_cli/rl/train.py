@@ -55,6 +55,12 @@ class TrainConfig:
             raise OptionError(f"--vec-env {self.vec_env!r}: expected auto, subproc or dummy")
         if self.checkpoint_every < 1:
             raise OptionError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
+        if self.online_options and not self.online:
+            raise OptionError(f"{', '.join('--online-' + k for k in self.online_options)}: only with --online")
+        if self.online:
+            from tdrp_cli.rl.online import OnlineOptions
+
+            OnlineOptions.from_dict(self.online_options)  # a bad value fails here, before any file
         parse_env_spec(self.env)
 
     def to_dict(self) -> dict:
@@ -209,6 +215,11 @@ def train(
             f"{config.reward_model}: the reward model takes {reward.obs_dim}-d observations (made on "
             f"{reward.env_spec}), {config.env} gives {obs_dim}-d ones"
         )
+    logged = None
+    if config.online:
+        from tdrp_cli.rl.online import OnlineOptions, logged_episodes
+
+        logged = logged_episodes(OnlineOptions.from_dict(config.online_options).data, obs_dim)
     _prepare_run_dir(config)
     reward_header = (
         None
@@ -235,7 +246,7 @@ def train(
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
-        callbacks.append(OnlineTDRP(env, reward, config.online_options, seed=config.seed))
+        callbacks.append(OnlineTDRP(env, reward, config.online_options, seed=config.seed, logged=logged))
     if on_start is not None:
         on_start()
     started, interrupted = time.perf_counter(), False

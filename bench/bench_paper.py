@@ -1,0 +1,487 @@
+"""The paper's comparisons as one rerunnable benchmark (`make bench-paper`), written to bench/RESULTS.md.
+
+On maze:medium and maze:medium?distractors=16 (random-start expert data: 200 training episodes,
+seed 0; 100 held-out episodes, seed 1000):
+
+1. distance quality of every encoder method (the paper's loss, its step ablation 10/30/50/80,
+   qrl, vae, contrastive, identity), held out, with the ground truth and descent figures;
+2. PPO success against env steps, several seeds, for raw reward and each method's reward model
+   (paper form, lambda * d(s_0) = 0.5, goals = the training data's successful final states);
+3. skill chaining on maze:medium split at a waypoint cell (the paper's Figure 7): skill 1 goes
+   from the start to the waypoint, skill 2 from the waypoint to the goal; skill 1 is fine-tuned
+   with the chain reward (centres: skill 2's successful initial states) or without it (raw reward,
+   same steps), and the chain (skill 1 until it reaches the waypoint, then skill 2) is evaluated
+   on the full task.
+
+Every part caches its runs under --out, so an interrupted run resumes; `--parts report` only
+rewrites RESULTS.md and its PNGs from what is there. `--smoke` runs everything tiny (the test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_shaping import TrueDistance, at, first_reach  # noqa: E402
+
+from tdrp_cli.collect import CollectConfig, collect, episode_seed, rollout  # noqa: E402
+from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
+from tdrp_cli.encoder.io import load_encoder, save_encoder  # noqa: E402
+from tdrp_cli.encoder.metrics import evaluate  # noqa: E402
+from tdrp_cli.encoder.model import Encoder  # noqa: E402
+from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
+from tdrp_cli.envs.maze import SUCCESS_RADIUS, MazeLayout  # noqa: E402
+from tdrp_cli.goals import make_goals  # noqa: E402
+from tdrp_cli.policies import PPOPolicy  # noqa: E402
+from tdrp_cli.reward.model import RewardModel, preset_lambda  # noqa: E402
+from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
+from tdrp_cli.rl.presets import MAZE  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig, train, versions  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+MAZES = {"medium": "maze:medium", "medium-d16": "maze:medium?distractors=16"}
+ABLATION = (10, 30, 50, 80)
+SHAPING_STEP = 25  # the paper's step for the maze's shorter episodes (mean 134 steps): see the README
+METHODS = ("tdrp", "qrl", "vae", "contrastive", "identity")
+KEYS = [
+    ("pairs_spearman", "pairs"),
+    ("final_spearman", "to final"),
+    ("truth_spearman_goal", "truth goal"),
+    ("descent", "descent"),
+    ("truth_spearman_still", "truth set"),
+    ("goal_set_descent", "set descent"),
+]
+LAYOUTS = BENCH / "layouts"
+SKILL1 = f"maze:{LAYOUTS / 'medium-to-waypoint.txt'}"  # start cell -> waypoint cell (row 3, column 4)
+SKILL2 = f"maze:{LAYOUTS / 'medium-from-waypoint.txt'}"  # waypoint cell -> goal cell
+CHAIN_TASK = "maze:medium"
+GOAL_NOISE = 0.25  # PointMaze moves the goal up to a quarter cell per episode
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big a run is: the full benchmark, or a smoke run that exercises every code path."""
+
+    train_episodes: int = 200
+    held_episodes: int = 100
+    epochs: int | None = None  # None: each method's default
+    seeds: int = 3
+    steps: int = 300_000
+    skill_steps: int = 150_000
+    finetune_steps: int = 50_000
+    chain_episodes: int = 100
+
+    @classmethod
+    def smoke(cls) -> Scale:
+        return cls(12, 6, 1, 1, 1_024, 1_024, 1_024, 4)
+
+
+# ---------------------------------------------------------------- data and encoders
+
+
+def dataset(out: Path, spec: str, episodes: int, seed: int, name: str, policy: str = "expert") -> Dataset:
+    path = out / "data" / f"{name}.mcap"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        collect(CollectConfig(spec, path, policy=policy, episodes=episodes, seed=seed))
+    return load_dataset(path)
+
+
+def random_start(spec: str) -> str:
+    return f"{spec}{'&' if '?' in spec else '?'}start=random"
+
+
+def encoder_arms() -> list[tuple[str, str, int]]:
+    """(label, method, step): every method once at the shaping step, plus the step ablation."""
+    arms = [(f"{m} step={SHAPING_STEP}" if m == "tdrp" else m, m, SHAPING_STEP) for m in METHODS]
+    return arms + [(f"tdrp step={s}", "tdrp", s) for s in ABLATION]
+
+
+def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
+    """The encoder fitted on `data` (cached on disk with its fit time)."""
+    path = out / "encoders" / f"{name}.pt"
+    if path.exists():
+        encoder, payload = load_encoder(path)
+        return encoder, float(payload["train"]["seconds"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    config = FitConfig(method=method, step=step, val_frac=0.0, epochs=scale.epochs)
+    encoder = fit_encoder(data, config).encoder
+    seconds = time.perf_counter() - started
+    save_encoder(path, encoder, method, {"step": step, "epochs": config.epochs, "seconds": seconds}, {}, {})
+    return encoder, seconds
+
+
+def reward_model(encoder: Encoder, goals_from: Dataset, env: str, source: str = "final") -> RewardModel:
+    goals = make_goals(encoder, goals_from, source)
+    return RewardModel(
+        encoder, torch.from_numpy(goals.centres), preset_lambda("maze", goals.start_distance), "paper", 0.99,
+        goals.mode, env, "maze",
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------- part 1: distance quality
+
+
+def distance_part(out: Path, tag: str, scale: Scale) -> dict:
+    spec = MAZES[tag]
+    train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
+    held = dataset(out, random_start(spec), scale.held_episodes, 1000, f"{tag}-held")
+    maze = parse_env_spec(spec)
+    rows: dict[str, dict] = {}
+    encoders: dict[str, Encoder] = {}
+    print(f"\n[distance] {spec}: train {train_data.num_steps} steps, held-out {held.num_steps}", file=sys.stderr)
+    for label, method, step in encoder_arms():
+        encoder, seconds = fitted(
+            out, f"{tag}-{label.replace(' ', '-').replace('=', '')}", train_data, method, step, scale
+        )
+        encoders[label] = encoder
+        report = evaluate(encoder, held, maze)
+        rows[label] = {key: report[f"tdrp_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
+        print(f"  {label:18s} descent {rows[label]['descent']:.3f}  fit {seconds:.0f} s", file=sys.stderr)
+    rows["raw obs"] = {key: report[f"raw_{key}"] for key, _ in KEYS}
+    rows["x-y distance"] = {"descent": report["xy_descent"]}
+    rows["true distance"] = {"descent": report["true_descent"]}
+    from tdrp_cli.viz import landscape_figure
+
+    methods = [a[0] for a in encoder_arms()[: len(METHODS)]]
+    ablation = [f"tdrp step={s}" for s in ABLATION]
+    landscape_figure([(m, encoders[m]) for m in methods], held, maze, out / f"landscape-{tag}.png")
+    landscape_figure([(m, encoders[m]) for m in ablation], held, maze, out / f"ablation-{tag}.png")
+    return rows
+
+
+# ---------------------------------------------------------------- part 2: shaping
+
+
+def ppo(out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None) -> Path:
+    """One PPO run (cached): its run directory."""
+    run_dir = out / "runs" / f"{name}-seed{seed}"
+    if not (run_dir / "summary.json").exists():
+        if run_dir.exists():  # an interrupted run: start it again
+            import shutil
+
+            shutil.rmtree(run_dir)
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        config = TrainConfig(
+            env=env, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
+            checkpoint_every=steps, init_policy=init,
+        )  # fmt: skip
+        train(config, reward=reward)
+    return run_dir
+
+
+def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
+    spec = MAZES[tag]
+    train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
+    arms: list[tuple[str, RewardModel | None]] = [("raw", None)]
+    for label, method, step in encoder_arms()[: len(METHODS)]:
+        name = f"{tag}-{label.replace(' ', '-').replace('=', '')}"
+        arms.append((label, reward_model(fitted(out, name, train_data, method, step, scale)[0], train_data, spec)))
+    rows = {}
+    print(f"\n[shaping] {spec}: PPO {scale.steps:,} steps, {scale.seeds} seeds", file=sys.stderr)
+    for label, model in arms:
+        curves, seconds = [], []
+        for seed in range(scale.seeds):
+            run_dir = ppo(out, f"{tag}-{label.replace(' ', '-').replace('=', '')}", spec, seed, scale.steps, model)
+            curves.append(read_curve(run_dir / "curve.csv"))
+            seconds.append(json.loads((run_dir / "summary.json").read_text())["seconds"])
+        marks = [m for m in (50_000, 100_000, 300_000) if m <= scale.steps] or [scale.steps]
+        rows[label] = {
+            "success": {str(m): [at(c, m) for c in curves] for m in marks},
+            "to_80": [first_reach(c) for c in curves],
+            "seconds": seconds,
+            "curves": [
+                {"timesteps": c["timesteps"].tolist(), "success_rate": c["success_rate"].tolist()} for c in curves
+            ],
+        }
+        final = rows[label]["success"][str(marks[-1])]
+        print(f"  {label:18s} {np.mean(final):.0%} ({'/'.join(f'{s:.0%}' for s in final)})", file=sys.stderr)
+    return rows
+
+
+# ---------------------------------------------------------------- part 3: skill chaining
+
+
+class ChainPolicy:
+    """Skill 1 toward the waypoint, then skill 2 once the point is within the success radius.
+
+    Skill 1 was trained where the desired goal in the observation is the waypoint, so it is shown
+    the waypoint (drawn with PointMaze's own goal noise, per episode); skill 2 sees the task's goal.
+    The dynamics do not depend on the goal, so this is the chain run in the full task.
+    """
+
+    def __init__(self, first, second, waypoint: np.ndarray):
+        self.first, self.second, self.waypoint = first, second, waypoint
+        self.name = "chain"
+
+    def reset(self, seed: int) -> None:
+        self.target = self.waypoint + np.random.default_rng([seed, 0xC4A1]).uniform(-GOAL_NOISE, GOAL_NOISE, 2)
+        self.handoff: np.ndarray | None = None
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.handoff is None and np.linalg.norm(obs[:2] - self.target) <= SUCCESS_RADIUS:
+            self.handoff = obs.copy()
+        if self.handoff is None:
+            shown = obs.copy()
+            shown[2:4] = self.target  # desired_goal
+            return self.first.act(shown)
+        return self.second.act(obs)
+
+
+def evaluate_chain(first: Path, second: Path, episodes: int, distance: RewardModel) -> dict:
+    """Chain success on the full task, how often skill 1 hands over, and the handoff states'
+    speed and distance to skill 2's initial set (the paper's Figure 7b)."""
+    env = make_env(CHAIN_TASK)
+    layout = MazeLayout.load(str(LAYOUTS / "medium-to-waypoint.txt"))
+    chain = ChainPolicy(PPOPolicy(first, env), PPOPolicy(second, env), layout.cell_center(layout.goal_cell))
+    success, handoffs = [], []
+    for i in range(episodes):
+        record = rollout(env, chain, i, episode_seed(20_000, i))
+        success.append(bool(record.success.any()))
+        if chain.handoff is not None:
+            handoffs.append(chain.handoff)
+    env.close()
+    states = np.array(handoffs).reshape(-1, env.observation_space.shape[0])
+    return {
+        "chain_success": float(np.mean(success)),
+        "handoff_rate": len(handoffs) / episodes,
+        "handoff_speed": float(np.linalg.norm(states[:, 6:8], axis=1).mean()) if len(states) else float("nan"),
+        "handoff_distance": float(distance.distance(states).mean()) if len(states) else float("nan"),
+    }
+
+
+def chain_part(out: Path, scale: Scale) -> dict:
+    layout1 = MazeLayout.load(str(LAYOUTS / "medium-to-waypoint.txt"))
+    layout2 = MazeLayout.load(str(LAYOUTS / "medium-from-waypoint.txt"))
+    skill1_data = dataset(out, random_start(SKILL1), scale.train_episodes, 0, "skill1-train")
+    encoders = {m: fitted(out, f"skill1-{m}", skill1_data, m, SHAPING_STEP, scale)[0] for m in ("tdrp", "qrl")}
+    obs_dim = skill1_data.obs.shape[1]
+    rows: dict[str, list[dict]] = {}
+    print(f"\n[chain] {CHAIN_TASK} via the waypoint cell, {scale.seeds} seeds", file=sys.stderr)
+    for seed in range(scale.seeds):
+        # The given skills, trained with the true shortest-path distance (skills are not the subject).
+        start2 = layout2.cell_center(layout2.start_cells[0])
+        second = ppo(out, "skill2", SKILL2, seed, scale.skill_steps, TrueDistance(layout2, obs_dim, start2, SKILL2))
+        start1 = layout1.cell_center(layout1.start_cells[0])
+        first = ppo(out, "skill1", SKILL1, seed, scale.skill_steps, TrueDistance(layout1, obs_dim, start1, SKILL1))
+        # Skill 2's initial set: the starts of its successful runs (its expert's if it never succeeds).
+        runs = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-runs-seed{seed}", str(second / "policy.zip"))
+        source = "skill 2 policy"
+        if runs.episode_success.sum() < 5:
+            runs, source = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-expert-seed{seed}"), "skill 2 expert"
+        chain_rewards = {m: reward_model(e, runs, SKILL1, "initial") for m, e in encoders.items()}
+        arms = {
+            "no fine-tuning": first / "policy.zip",
+            "fine-tuned, raw reward": ppo(
+                out, "finetune-raw", SKILL1, seed, scale.finetune_steps, None, first / "policy.zip"
+            ),
+            **{
+                f"fine-tuned, chain reward ({m})": ppo(
+                    out, f"finetune-chain-{m}", SKILL1, seed, scale.finetune_steps, r, first / "policy.zip"
+                )
+                for m, r in chain_rewards.items()
+            },
+        }
+        for label, policy in arms.items():
+            path = policy if policy.suffix == ".zip" else policy / "policy.zip"
+            result = evaluate_chain(path, second / "policy.zip", scale.chain_episodes, chain_rewards["qrl"])
+            result["initial_states_from"] = source
+            rows.setdefault(label, []).append(result)
+            print(f"  seed {seed} {label:32s} chain {result['chain_success']:.0%}", file=sys.stderr)
+    return rows
+
+
+# ---------------------------------------------------------------- report
+
+
+def fmt(value: float) -> str:
+    return "-" if value is None or np.isnan(value) else f"{value:.3f}"
+
+
+def seeds_cell(values: list[float]) -> str:
+    return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})"
+
+
+def success_figure(rows: dict, title: str, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    steps = max(max(c["timesteps"][-1] for c in row["curves"]) for row in rows.values())
+    grid = np.linspace(0, steps, 120)
+    for label, row in rows.items():
+        ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in row["curves"]])
+        ax.plot(grid, ys.mean(0), label=label)
+        ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.12)
+    ax.set(xlabel="env steps", ylabel="success rate (last 100 episodes)", title=title, ylim=(-0.02, 1.02))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def chain_figure(rows: dict, path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    labels = list(rows)
+    for ax, key, name in zip(
+        axes,
+        ("chain_success", "handoff_distance"),
+        ("chain success (full task)", "handoff distance to skill 2's initial set (qrl)"),
+        strict=True,
+    ):
+        values = [[r[key] for r in rows[label]] for label in labels]
+        ax.bar(range(len(labels)), [np.nanmean(v) for v in values], color="#9ab")
+        for i, v in enumerate(values):
+            ax.plot([i] * len(v), v, "ko", ms=4)
+        ax.set_xticks(range(len(labels)), [label.replace(", ", ",\n") for label in labels], fontsize=7)
+        ax.set_title(name, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def compute_hours(results: dict) -> float:
+    seconds = 0.0
+    for name, rows in results.items():
+        for row in rows.values():
+            if name.startswith("distance"):
+                seconds += row.get("fit_seconds", 0.0)
+            elif name.startswith("shaping"):
+                seconds += sum(row["seconds"])
+    return seconds / 3600
+
+
+def write_report(out: Path, results_path: Path, figures: Path, command: str) -> None:
+    results = {p.stem: json.loads(p.read_text()) for p in sorted(out.glob("*.json"))}
+    figures.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# The paper's comparisons, measured",
+        "",
+        f"Written by `{command}` on {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} from the runs cached "
+        f"in its `--out` directory, on {platform.machine()} with {os.cpu_count()} cores and no GPU. "
+        f"The encoder fits and PPO runs of the distance and shaping parts took {compute_hours(results):.1f} h "
+        "(fit s and run s below are each "
+        "one's wall time, under whatever else ran on the machine).",
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
+        "",
+    ]
+    for tag in MAZES:
+        if f"distance-{tag}" in results:
+            rows = results[f"distance-{tag}"]
+            lines += [
+                f"## Distance quality, {MAZES[tag]} (held out)",
+                "",
+                "Spearman of embedding distance against steps apart (pairs in an episode, and to the final state); "
+                "against the true shortest-path distance to the goal at rest (truth goal) and to the goal set; "
+                "descent: fraction of free-space grid points from which steepest descent reaches within half a "
+                "cell of the goal (set)."
+                + (" With distractors, descents are means over 5 noise draws." if "d16" in tag else ""),
+                "",
+                "| encoder | " + " | ".join(label for _, label in KEYS) + " | fit s |",
+                "|---|" + "---:|" * (len(KEYS) + 1),
+            ]
+            for label, row in rows.items():
+                fit = row.get("fit_seconds")
+                lines.append(
+                    f"| {label} | " + " | ".join(fmt(row.get(k, float("nan"))) for k, _ in KEYS)
+                    + f" | {'' if fit is None else f'{fit:.0f}'} |"
+                )  # fmt: skip
+            for kind in ("landscape", "ablation"):
+                if (out / f"{kind}-{tag}.png").exists():
+                    (figures / f"{kind}-{tag}.png").write_bytes((out / f"{kind}-{tag}.png").read_bytes())
+                    lines += ["", f"![{kind} {tag}](results/{kind}-{tag}.png)"]
+            lines.append("")
+        if f"shaping-{tag}" in results:
+            rows = results[f"shaping-{tag}"]
+            marks = list(next(iter(rows.values()))["success"])
+            lines += [
+                f"## PPO shaped by each reward model, {MAZES[tag]}",
+                "",
+                "Success over the last 100 training episodes (mean, then per seed); env steps to first reach 80%.",
+                "",
+                "| reward | " + " | ".join(f"@{int(m) // 1000}k" for m in marks) + " | to 80% | run s |",
+                "|---|" + "---:|" * (len(marks) + 2),
+            ]
+            for label, row in rows.items():
+                reach = " / ".join("never" if np.isnan(r) else f"{r / 1000:.0f}k" for r in row["to_80"])
+                lines.append(
+                    f"| {label} | " + " | ".join(seeds_cell(row["success"][m]) for m in marks)
+                    + f" | {reach} | {np.mean(row['seconds']):.0f} |"
+                )  # fmt: skip
+            success_figure(rows, f"{MAZES[tag]}: PPO, sparse reward + shaping", figures / f"success-{tag}.png")
+            lines += ["", f"![success {tag}](results/success-{tag}.png)", ""]
+    if "chain" in results:
+        rows = results["chain"]
+        lines += [
+            "## Skill chaining on maze:medium via a waypoint cell",
+            "",
+            "Skill 1: start cell to the waypoint (row 3, column 4); skill 2: waypoint to the goal; both "
+            "trained first with the true shortest-path distance. Skill 1 is then fine-tuned, or not; the "
+            "chain is evaluated on maze:medium (deterministic actions). Handoff: the state where skill 1 "
+            "reaches the waypoint; its speed, and its qrl distance to the centres of skill 2's initial set.",
+            "",
+            "| skill 1 | chain success | handoff rate | handoff speed | handoff distance |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for label, runs in rows.items():
+            lines.append(
+                f"| {label} | {seeds_cell([r['chain_success'] for r in runs])} | "
+                f"{seeds_cell([r['handoff_rate'] for r in runs])} | "
+                f"{np.nanmean([r['handoff_speed'] for r in runs]):.2f} | "
+                f"{np.nanmean([r['handoff_distance'] for r in runs]):.2f} |"
+            )
+        sources = sorted({r["initial_states_from"] for runs in rows.values() for r in runs})
+        lines += ["", f"Skill 2's initial states from: {', '.join(sources)}.", ""]
+        chain_figure(rows, figures / "chain.png")
+        lines += ["![chain](results/chain.png)", ""]
+    results_path.write_text("\n".join(lines))
+    print(f"wrote {results_path}", file=sys.stderr)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--parts", default="distance,shaping,chain,report")
+    parser.add_argument("--mazes", default=",".join(MAZES))
+    parser.add_argument("--seeds", type=int, default=None)
+    parser.add_argument("--steps", type=int, default=None, help="PPO steps of the shaping part.")
+    parser.add_argument("--out", type=Path, default=BENCH / "out" / "paper")
+    parser.add_argument("--results", type=Path, default=BENCH / "RESULTS.md")
+    parser.add_argument("--smoke", action="store_true", help="Everything tiny: checks the code paths, not the method.")
+    args = parser.parse_args()
+    scale = Scale.smoke() if args.smoke else Scale()
+    if args.seeds is not None or args.steps is not None:
+        from dataclasses import replace
+
+        scale = replace(scale, seeds=args.seeds or scale.seeds, steps=args.steps or scale.steps)
+    parts = set(args.parts.split(","))
+    args.out.mkdir(parents=True, exist_ok=True)
+    for tag in args.mazes.split(","):
+        for part, run in (("distance", distance_part), ("shaping", shaping_part)):
+            if part in parts:
+                (args.out / f"{part}-{tag}.json").write_text(json.dumps(run(args.out, tag, scale), indent=1))
+    if "chain" in parts:
+        (args.out / "chain.json").write_text(json.dumps(chain_part(args.out, scale), indent=1))
+    if "report" in parts:
+        command = "python bench/bench_paper.py " + shlex.join(sys.argv[1:])
+        write_report(args.out, args.results, args.results.parent / "results", command.strip())
+    print(args.results.read_text() if "report" in parts else "")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""`make bench-paper` in miniature: every part runs on tiny real data and writes its report;
+the chain's handoff works with two scripted skills."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "bench"))
+import bench_paper  # noqa: E402
+
+from tdrp_cli.collect import episode_seed, rollout  # noqa: E402
+from tdrp_cli.envs import make_env  # noqa: E402
+from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
+
+
+def table_rows(text: str, heading: str) -> dict[str, list[str]]:
+    section = text.split(heading, 1)[1].split("\n## ", 1)[0]
+    rows = [line.strip("|").split("|") for line in section.splitlines() if line.startswith("| ")]
+    return {cells[0].strip(): [c.strip() for c in cells[1:]] for cells in rows[1:]}
+
+
+def test_smoke_run_writes_every_table_and_figure(tmp_path):
+    results = tmp_path / "RESULTS.md"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "bench_paper.py"), "--smoke", "--mazes", "medium",
+         "--out", str(tmp_path / "out"), "--results", str(results)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = results.read_text()
+    assert proc.stdout.strip() == text.strip()  # the report is the result, on stdout
+    distance = table_rows(text, "## Distance quality, maze:medium")
+    expected = ["tdrp step=25", "qrl", "vae", "contrastive", "identity"] + [f"tdrp step={s}" for s in (10, 30, 50, 80)]
+    assert list(distance)[: len(expected)] == expected
+    assert distance["identity"][:-1] == distance["raw obs"][:-1]  # identity is the raw observations
+    assert distance["true distance"][3] == "1.000"  # descent on the true distance always arrives
+    for cells in distance.values():
+        assert all(c in ("-", "") or -1 <= float(c) <= 1 for c in cells[:-1])
+    shaping = table_rows(text, "## PPO shaped by each reward model")
+    assert list(shaping) == ["raw", "tdrp step=25", "qrl", "vae", "contrastive", "identity"]
+    chain = table_rows(text, "## Skill chaining")
+    assert list(chain) == [
+        "no fine-tuning", "fine-tuned, raw reward", "fine-tuned, chain reward (tdrp)", "fine-tuned, chain reward (qrl)"
+    ]  # fmt: skip
+    for name in ("landscape-medium", "ablation-medium", "success-medium", "chain"):
+        assert (tmp_path / "results" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    assert re.search(r"torch 2\.13\.0", text) and "bench_paper.py --smoke" in text
+
+
+class ObservedSkill:
+    """A scripted skill that sees only the observation, as a trained policy does: PD control to
+    the next cell on its layout's shortest path, then to the observation's desired goal."""
+
+    def __init__(self, layout: MazeLayout):
+        self.layout = layout
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        xy, goal, velocity = obs[0:2], obs[2:4], obs[6:8]
+        cell = self.layout.cell_at(xy)
+        target = goal if cell == self.layout.goal_cell else self.layout.cell_center(self.layout.next_cell(cell))
+        return np.clip(10.0 * (target - xy) - velocity, -1, 1).astype(np.float32)
+
+
+def test_chain_of_two_scripted_skills_solves_the_task():
+    """The chain runs skill 1 (shown the waypoint) until it arrives, then skill 2: with two skills
+    that read only the observation, the full task succeeds, and the handoff happens inside the
+    waypoint's success radius."""
+    env = make_env(bench_paper.CHAIN_TASK)
+    layout = MazeLayout.load(str(bench_paper.LAYOUTS / "medium-to-waypoint.txt"))
+    first = ObservedSkill(layout)
+    second = ObservedSkill(MazeLayout.load(str(bench_paper.LAYOUTS / "medium-from-waypoint.txt")))
+    chain = bench_paper.ChainPolicy(first, second, layout.cell_center(layout.goal_cell))
+    successes = 0
+    for i in range(5):
+        record = rollout(env, chain, i, episode_seed(7, i))
+        successes += bool(record.success.any())
+        assert chain.handoff is not None
+        assert layout.cell_at(chain.handoff[:2]) == layout.goal_cell
+        assert np.linalg.norm(chain.handoff[:2] - chain.target) <= 0.45
+    assert successes == 5
