@@ -381,6 +381,9 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
         "",
     ]
+    if (out / "commands.txt").exists():
+        made = [f"`{line}`" for line in (out / "commands.txt").read_text().splitlines() if line.strip()]
+        lines += ["The runs were made by " + "; ".join(made) + ".", ""]
     for tag in MAZES:
         if f"distance-{tag}" in results:
             rows = results[f"distance-{tag}"]
@@ -471,6 +474,10 @@ def main() -> None:
         scale = replace(scale, seeds=args.seeds or scale.seeds, steps=args.steps or scale.steps)
     parts = set(args.parts.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
+    command = "python bench/bench_paper.py " + shlex.join(sys.argv[1:])
+    if parts - {"report"}:  # the report names the invocations that made its runs
+        with open(args.out / "commands.txt", "a") as stream:
+            stream.write(command.strip() + "\n")
     for tag in args.mazes.split(","):
         for part, run in (("distance", distance_part), ("shaping", shaping_part)):
             if part in parts:
@@ -478,7 +485,6 @@ def main() -> None:
     if "chain" in parts:
         (args.out / "chain.json").write_text(json.dumps(chain_part(args.out, scale), indent=1))
     if "report" in parts:
-        command = "python bench/bench_paper.py " + shlex.join(sys.argv[1:])
         write_report(args.out, args.results, args.results.parent / "results", command.strip())
     print(args.results.read_text() if "report" in parts else "")
 

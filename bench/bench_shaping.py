@@ -1,11 +1,12 @@
 """Shaping comparison on a maze (fixed start, sparse reward; `--maze medium|detour`), several
 seeds, in one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper's TDRP
-reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`), also fitted
-with random-action episodes added (`qrl-mixed`); and a
-reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the
-shipped random-start expert data of that maze. Prints success at 50k/100k/300k steps and the
-steps to first reach 80%, writes a PNG of success against steps, and times `train` with the
-reward model against without (same steps, same dynamics: lambda = 0).
+reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`), also
+fitted with random-action episodes added (`qrl-mixed`), and either trained online beside PPO
+(`-online`: `train --online --online-method qrl` on the same logged data and the policy's own
+episodes); and a reference arm shaped with the maze's true shortest-path distance. Encoders are
+fitted on the shipped random-start expert data of that maze. Prints success at 50k/100k/300k
+steps and the steps to first reach 80%, writes a PNG of success against steps, and times `train`
+with the reward model against without (same steps, same dynamics: lambda = 0).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -63,6 +64,7 @@ class TrueDistance:
 class Arm:
     name: str
     reward: object | None
+    online: dict = field(default_factory=dict)  # train --online options (empty: offline reward)
 
 
 def identity_encoder(data) -> Encoder:
@@ -86,7 +88,18 @@ def reward_model(encoder: Encoder, data, form: str, env: str) -> RewardModel:
     )
 
 
-ARMS = ("raw", "euclidean", "tdrp", "tdrp-potential", "qrl", "qrl-potential", "qrl-mixed", "true")
+ARMS = (
+    "raw",
+    "euclidean",
+    "tdrp",
+    "tdrp-potential",
+    "qrl",
+    "qrl-potential",
+    "qrl-mixed",
+    "qrl-online",
+    "qrl-mixed-online",
+    "true",
+)
 
 
 def random_episodes(maze: str) -> Path:
@@ -100,7 +113,8 @@ def random_episodes(maze: str) -> Path:
 
 def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
     env = f"maze:{maze}"
-    data = load_dataset(ROOT / "datasets" / f"maze-{maze}-expert.mcap")
+    expert = ROOT / "datasets" / f"maze-{maze}-expert.mcap"
+    data = load_dataset(expert)
     layout = MazeLayout.load(maze)
     start = layout.cell_center(layout.start_cells[0])
     fitted: dict[str, Encoder] = {}
@@ -110,6 +124,15 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
             fitted[method] = fit_encoder(data, FitConfig(method=method, step=step, val_frac=0.0)).encoder
         return fitted[method]
 
+    mixed: dict[str, RewardModel] = {}
+
+    def mixed_reward() -> RewardModel:
+        if not mixed:
+            both = load_dataset([expert, random_episodes(maze)])
+            encoder = fit_encoder(both, FitConfig(method="qrl", step=step, val_frac=0.0)).encoder
+            mixed["model"] = reward_model(encoder, data, "paper", env)
+        return mixed["model"]
+
     makers = {
         "raw": lambda: Arm("raw PPO", None),
         "euclidean": lambda: Arm("Euclidean (identity)", reward_model(identity_encoder(data), data, "paper", env)),
@@ -118,17 +141,16 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
             f"TDRP step {step}, potential form", reward_model(encoder("tdrp"), data, "potential", env)
         ),
         "qrl": lambda: Arm(f"QRL step {step}, paper form", reward_model(encoder("qrl"), data, "paper", env)),
-        "qrl-mixed": lambda: Arm(
-            f"QRL step {step}, expert + random data",
-            reward_model(
-                fit_encoder(
-                    load_dataset([ROOT / "datasets" / f"maze-{maze}-expert.mcap", random_episodes(maze)]),
-                    FitConfig(method="qrl", step=step, val_frac=0.0),
-                ).encoder,
-                data,
-                "paper",
-                env,
-            ),
+        "qrl-mixed": lambda: Arm(f"QRL step {step}, expert + random data", mixed_reward()),
+        "qrl-online": lambda: Arm(
+            f"QRL step {step}, online",
+            reward_model(encoder("qrl"), data, "paper", env),
+            {"method": "qrl", "data": [str(expert)]},
+        ),
+        "qrl-mixed-online": lambda: Arm(
+            f"QRL step {step}, mixed data, online",
+            mixed_reward(),
+            {"method": "qrl", "data": [str(expert), str(random_episodes(maze))]},
         ),
         "qrl-potential": lambda: Arm(
             f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
@@ -144,7 +166,15 @@ def run(arm: Arm, env: str, seed: int, steps: int, tag: str) -> tuple[dict, floa
     if (run_dir / "summary.json").exists():
         return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
     config = TrainConfig(
-        env=env, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed, checkpoint_every=steps
+        env=env,
+        run_dir=run_dir,
+        ppo=MAZE,
+        preset="maze",
+        timesteps=steps,
+        seed=seed,
+        checkpoint_every=steps,
+        online=bool(arm.online),
+        online_options=arm.online,
     )
     summary = train(config, reward=arm.reward)
     return read_curve(run_dir / "curve.csv"), summary.seconds
