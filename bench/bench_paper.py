@@ -35,10 +35,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_shaping import TrueDistance, at, first_reach  # noqa: E402
+from bench_shaping import TrueDistance, at, first_reach, reward_model  # noqa: E402
 
 from tdrp_cli.collect import CollectConfig, collect, episode_seed, rollout  # noqa: E402
 from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
@@ -48,9 +47,8 @@ from tdrp_cli.encoder.metrics import evaluate  # noqa: E402
 from tdrp_cli.encoder.model import Encoder  # noqa: E402
 from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
 from tdrp_cli.envs.maze import SUCCESS_RADIUS, MazeLayout  # noqa: E402
-from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.policies import PPOPolicy  # noqa: E402
-from tdrp_cli.reward.model import RewardModel, preset_lambda  # noqa: E402
+from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
 from tdrp_cli.rl.train import TrainConfig, train, versions  # noqa: E402
@@ -114,6 +112,11 @@ def encoder_arms() -> list[tuple[str, str, int]]:
     return arms + [(f"tdrp step={s}", "tdrp", s) for s in ABLATION]
 
 
+def run_name(tag: str, label: str) -> str:
+    """The cache name of a maze's encoder or PPO run: `medium-tdrp-step25`."""
+    return f"{tag}-{label.replace(' ', '-').replace('=', '')}"
+
+
 def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
     """The encoder fitted on `data` (cached on disk with its fit time)."""
     path = out / "encoders" / f"{name}.pt"
@@ -129,14 +132,6 @@ def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: S
     return encoder, seconds
 
 
-def reward_model(encoder: Encoder, goals_from: Dataset, env: str, source: str = "final") -> RewardModel:
-    goals = make_goals(encoder, goals_from, source)
-    return RewardModel(
-        encoder, torch.from_numpy(goals.centres), preset_lambda("maze", goals.start_distance), "paper", 0.99,
-        goals.mode, env, "maze",
-    )  # fmt: skip
-
-
 # ---------------------------------------------------------------- part 1: distance quality
 
 
@@ -149,9 +144,7 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
     encoders: dict[str, Encoder] = {}
     print(f"\n[distance] {spec}: train {train_data.num_steps} steps, held-out {held.num_steps}", file=sys.stderr)
     for label, method, step in encoder_arms():
-        encoder, seconds = fitted(
-            out, f"{tag}-{label.replace(' ', '-').replace('=', '')}", train_data, method, step, scale
-        )
+        encoder, seconds = fitted(out, run_name(tag, label), train_data, method, step, scale)
         encoders[label] = encoder
         report = evaluate(encoder, held, maze)
         rows[label] = {key: report[f"tdrp_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
@@ -193,14 +186,16 @@ def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
     train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
     arms: list[tuple[str, RewardModel | None]] = [("raw", None)]
     for label, method, step in encoder_arms()[: len(METHODS)]:
-        name = f"{tag}-{label.replace(' ', '-').replace('=', '')}"
-        arms.append((label, reward_model(fitted(out, name, train_data, method, step, scale)[0], train_data, spec)))
+        name = run_name(tag, label)
+        arms.append(
+            (label, reward_model(fitted(out, name, train_data, method, step, scale)[0], train_data, "paper", spec))
+        )
     rows = {}
     print(f"\n[shaping] {spec}: PPO {scale.steps:,} steps, {scale.seeds} seeds", file=sys.stderr)
     for label, model in arms:
         curves, seconds = [], []
         for seed in range(scale.seeds):
-            run_dir = ppo(out, f"{tag}-{label.replace(' ', '-').replace('=', '')}", spec, seed, scale.steps, model)
+            run_dir = ppo(out, run_name(tag, label), spec, seed, scale.steps, model)
             curves.append(read_curve(run_dir / "curve.csv"))
             seconds.append(json.loads((run_dir / "summary.json").read_text())["seconds"])
         marks = [m for m in (50_000, 100_000, 300_000) if m <= scale.steps] or [scale.steps]
@@ -287,7 +282,7 @@ def chain_part(out: Path, scale: Scale) -> dict:
         source = "skill 2 policy"
         if runs.episode_success.sum() < 5:
             runs, source = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-expert-seed{seed}"), "skill 2 expert"
-        chain_rewards = {m: reward_model(e, runs, SKILL1, "initial") for m, e in encoders.items()}
+        chain_rewards = {m: reward_model(e, runs, "paper", SKILL1, "initial") for m, e in encoders.items()}
         arms = {
             "no fine-tuning": first / "policy.zip",
             "fine-tuned, raw reward": ppo(

@@ -74,15 +74,16 @@ def identity_encoder(data) -> Encoder:
     return encoder
 
 
-def reward_model(encoder: Encoder, data, form: str, env: str) -> RewardModel:
-    goals = make_goals(encoder, data)
+def reward_model(encoder: Encoder, data, form: str, env: str, source: str = "final") -> RewardModel:
+    """What `goals` then `shape --preset maze` make: `source` final (the goal) or initial (a chain)."""
+    goals = make_goals(encoder, data, source)
     return RewardModel(
         encoder,
         torch.from_numpy(goals.centres),
         preset_lambda("maze", goals.start_distance),
         form,
         0.99,
-        "goal",
+        goals.mode,
         env,
         "maze",
     )

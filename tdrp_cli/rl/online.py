@@ -127,14 +127,15 @@ class OnlineTDRP(BaseCallback):
         self.logger.record("tdrp/goal_states", len(self.goals))
 
     def _packed(self) -> EpisodeStates:
-        """The policy's recent episodes, after the logged ones if there are any."""
-        episodes, success = list(self.episodes), np.array(self.successes, bool)
+        """The policy's recent episodes, after the logged ones (already packed) if there are any."""
+        states, sizes = list(self.episodes), np.array([len(e) for e in self.episodes], np.int64)
+        success = np.array(self.successes, bool)
         if self.logged is not None:
-            episodes = [self.logged.episode(i) for i in range(len(self.logged))] + episodes
+            states = [self.logged.states, *states]
+            sizes = np.concatenate([self.logged.sizes, sizes])
             success = np.concatenate([self.logged.success, success])
-        sizes = np.array([len(e) for e in episodes], np.int64)
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        return EpisodeStates(np.concatenate(episodes), starts, sizes, np.arange(len(sizes)), success)
+        return EpisodeStates(np.concatenate(states), starts, sizes, np.arange(len(sizes)), success)
 
     def _update_encoder(self, data: EpisodeStates) -> None:
         if self.trainer is None:
