@@ -4,7 +4,8 @@ reward, paper and potential forms; the stitched shortest-path encoder (`--method
 fitted with random-action episodes added (`qrl-mixed`), and either trained online beside PPO
 (`-online`: `train --online --online-method qrl` on the same logged data and the policy's own
 episodes); and a reference arm shaped with the maze's true shortest-path distance. Encoders are
-fitted on the shipped random-start expert data of that maze. Prints success at 50k/100k/300k
+fitted on the shipped random-start expert data of that maze (with `--distractors N`: the same
+protocol collected on `maze:<maze>?distractors=N`, as bench_distance.py does). Prints success at 50k/100k/300k
 steps and the steps to first reach 80%, writes a PNG of success against steps, and times `train`
 with the reward model against without (same steps, same dynamics: lambda = 0).
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,18 +105,37 @@ ARMS = (
 )
 
 
-def random_episodes(maze: str) -> Path:
+def env_spec(maze: str, distractors: int) -> str:
+    return f"maze:{maze}" + (f"?distractors={distractors}" if distractors else "")
+
+
+def tag_of(maze: str, distractors: int) -> str:
+    return maze + (f"-d{distractors}" if distractors else "")
+
+
+def random_episodes(maze: str, distractors: int = 0) -> Path:
     """200 random-action episodes of 100 steps from random starts: data off the experts' paths."""
-    path = OUT / f"{maze}-random.mcap"
+    path = OUT / f"{tag_of(maze, distractors)}-random.mcap"
     if not path.exists():
-        spec = f"maze:{maze}?start=random&max_steps=100"
+        spec = f"{env_spec(maze, distractors)}{'&' if distractors else '?'}start=random&max_steps=100"
         collect(CollectConfig(spec, path, policy="random", episodes=200, seed=5000))
     return path
 
 
-def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
-    env = f"maze:{maze}"
-    expert = ROOT / "datasets" / f"maze-{maze}-expert.mcap"
+def expert_episodes(maze: str, distractors: int = 0) -> Path:
+    """The shipped random-start expert data; with distractors, the same protocol collected here."""
+    if not distractors:
+        return ROOT / "datasets" / f"maze-{maze}-expert.mcap"
+    path = OUT / f"{tag_of(maze, distractors)}-expert.mcap"
+    if not path.exists():
+        spec = f"{env_spec(maze, distractors)}&start=random"
+        collect(CollectConfig(spec, path, policy="expert", episodes=200, seed=0))
+    return path
+
+
+def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[Arm]:
+    env = env_spec(maze, distractors)
+    expert = expert_episodes(maze, distractors)
     data = load_dataset(expert)
     layout = MazeLayout.load(maze)
     start = layout.cell_center(layout.start_cells[0])
@@ -129,7 +150,7 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
 
     def mixed_reward() -> RewardModel:
         if not mixed:
-            both = load_dataset([expert, random_episodes(maze)])
+            both = load_dataset([expert, random_episodes(maze, distractors)])
             encoder = fit_encoder(both, FitConfig(method="qrl", step=step, val_frac=0.0)).encoder
             mixed["model"] = reward_model(encoder, data, "paper", env)
         return mixed["model"]
@@ -151,7 +172,7 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
         "qrl-mixed-online": lambda: Arm(
             f"QRL step {step}, mixed data, online",
             mixed_reward(),
-            {"method": "qrl", "data": [str(expert), str(random_episodes(maze))]},
+            {"method": "qrl", "data": [str(expert), str(random_episodes(maze, distractors))]},
         ),
         "qrl-potential": lambda: Arm(
             f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
@@ -161,11 +182,14 @@ def arms(maze: str, step: int, chosen: list[str]) -> list[Arm]:
     return [makers[name]() for name in chosen]
 
 
-def run(arm: Arm, env: str, seed: int, steps: int, tag: str) -> tuple[dict, float]:
-    run_dir = OUT / env.split(":")[1] / f"{tag}-seed{seed}"
+def run(arm: Arm, env: str, seed: int, steps: int, tag: str, maze_tag: str) -> tuple[dict, float]:
+    """One PPO run, cached by arm, seed and length (an interrupted run starts again)."""
+    run_dir = OUT / maze_tag / (f"{tag}-seed{seed}" + ("" if steps == 300_000 else f"-{steps}steps"))
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     if (run_dir / "summary.json").exists():
         return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
     config = TrainConfig(
         env=env,
         run_dir=run_dir,
@@ -198,10 +222,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--encoder-step", type=int, default=25)
     parser.add_argument("--maze", default="medium", help="medium or detour (a shipped dataset's layout).")
+    parser.add_argument("--distractors", type=int, default=0, help="Noise dims appended to the observation.")
     parser.add_argument("--arms", default=",".join(ARMS), help=f"Comma-separated subset of {', '.join(ARMS)}.")
     parser.add_argument("--skip-overhead", action="store_true", help="Skip the wall-time comparison.")
     args = parser.parse_args()
-    env = f"maze:{args.maze}"
+    env, maze_tag = env_spec(args.maze, args.distractors), tag_of(args.maze, args.distractors)
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
     print(
@@ -211,11 +236,13 @@ def main() -> None:
     print(f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'to 80%':>18s}")
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
-    for arm in arms(args.maze, args.encoder_step, args.arms.split(",")):
+    for arm in arms(args.maze, args.encoder_step, args.arms.split(","), args.distractors):
         tag = arm.name.split(",")[0].replace(" ", "-").lower() + (
             "-" + arm.name.split(", ")[1].split()[0] if ", " in arm.name else ""
         )
-        curves, seconds = zip(*(run(arm, env, seed, args.steps, tag) for seed in range(args.seeds)), strict=True)
+        curves, seconds = zip(
+            *(run(arm, env, seed, args.steps, tag, maze_tag) for seed in range(args.seeds)), strict=True
+        )
         timing[arm.name] = float(np.mean(seconds))
         cells = [
             f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves) for m in marks
@@ -237,8 +264,8 @@ def main() -> None:
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(OUT / f"success-{args.maze}.png", dpi=130)
-    print(f"wrote {OUT / f'success-{args.maze}.png'}")
+    fig.savefig(OUT / f"success-{maze_tag}.png", dpi=130)
+    print(f"wrote {OUT / f'success-{maze_tag}.png'}")
     if not args.skip_overhead:
         overhead(args.steps // 3)
 
