@@ -243,6 +243,22 @@ def test_resume_after_kill_9(tmp_path):
     assert curve[-1, 0] == 4096 and len(list(run.glob("config.resume-*.json"))) == 1
 
 
+def test_train_keeps_the_policy_of_the_best_success_rate(tmp_path):
+    run = tmp_path / "run"
+    env = "maze:umaze?start=random&max_steps=10"  # short episodes, some starting in the goal cell
+    result = run_tdrp("train", env, "-o", run, "--timesteps", "3072", *TINY_PPO, "--json")
+    assert result.code == 0, result.stderr
+    summary = result.json()
+    curve = np.loadtxt(run / "curve.csv", delimiter=",", skiprows=1, ndmin=2)
+    full = curve[curve[:, 1] >= 100]  # rows whose 100-episode window is full
+    assert len(full) and summary["best_success_rate"] == pytest.approx(full[:, 2].max())
+    assert summary["best_at"] == int(full[np.argmax(full[:, 2]), 0])
+    assert json.loads((run / "best.json").read_text())["timesteps"] == summary["best_at"]
+    assert summary["best_policy"] == str(run / "best.zip")
+    assert PPO.load(run / "best.zip").num_timesteps == summary["best_at"]
+    assert run_tdrp("evaluate", env, run / "best.zip", "--episodes", "2").code == 0
+
+
 def test_train_refuses_a_reward_model_of_another_env(models, tmp_path):
     result = run_tdrp("train", "maze:umaze", "-o", tmp_path / "run", "--reward-model", models / "reward.pt")
     assert result.code == 2 and "10-d observations" in result.error_line()

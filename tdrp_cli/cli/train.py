@@ -111,6 +111,9 @@ def train_command(
         "seconds": round(summary.seconds, 2),
         "steps_per_second": round(summary.timesteps / max(summary.seconds, 1e-9), 1),
         "interrupted": summary.interrupted,
+        "best_policy": str(summary.best_policy) if summary.best_policy else None,
+        "best_success_rate": summary.best_success_rate,
+        "best_at": summary.best_at,
     }
     if json_out:
         print_json(result)
@@ -120,6 +123,11 @@ def train_command(
             f"{summary.episodes} episodes, success {summary.success_rate:.1%} (last 100), raw return "
             f"{summary.raw_return:.3f}, shaped {summary.shaped_return:.3f} -> {summary.run_dir} "
             f"({summary.seconds:.0f} s, {result['steps_per_second']:.0f} steps/s)"
+            + (
+                f"; best {summary.best_success_rate:.0%} at {summary.best_at} steps -> {summary.best_policy}"
+                if summary.best_policy
+                else ""
+            )
         )
     if summary.interrupted:
         sys.exit(INTERRUPTED)

@@ -4,6 +4,7 @@ logger, the learning-curve CSV and the progress bar."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 from collections import deque
 from collections.abc import Callable
@@ -86,6 +87,46 @@ class EpisodeStats(BaseCallback):
                     stats["shaped_return"],
                 )
             )
+
+
+BEST_POLICY, BEST_RECORD = "best.zip", "best.json"
+
+
+def read_best(run_dir: Path) -> dict:
+    """The best training success rate a run kept a policy for, and when (0.0 and None: none yet)."""
+    record = run_dir / BEST_RECORD
+    if record.exists():
+        return json.loads(record.read_text())
+    return {"success_rate": 0.0, "timesteps": None}
+
+
+class BestPolicy(BaseCallback):
+    """Keeps the policy of the best training success rate so far as `best.zip` (with `best.json`).
+
+    PPO can unlearn: on maze:detour a policy at 100% success fell to 0% within 100k steps under a
+    fixed reward, so the final policy is not always the one worth keeping. Judged on the last
+    `stats.recent` episodes (the stochastic policy, as in curve.csv), once the window is full.
+    """
+
+    def __init__(self, stats: EpisodeStats, run_dir: Path):
+        super().__init__()
+        self.stats, self.path, self.record = stats, run_dir / BEST_POLICY, run_dir / BEST_RECORD
+        self.best = read_best(run_dir)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        recent = self.stats.recent
+        if len(recent) < (recent.maxlen or 0):
+            return
+        rate = self.stats.summary()["success_rate"]
+        if rate > self.best["success_rate"]:
+            self.best = {"success_rate": rate, "timesteps": int(self.num_timesteps)}
+            save_atomically(self.model, self.path)
+            tmp = self.record.with_name(self.record.name + ".tmp")
+            tmp.write_text(json.dumps(self.best) + "\n")
+            os.replace(tmp, self.record)
 
 
 def read_curve(path: Path) -> dict[str, np.ndarray]:

@@ -24,7 +24,15 @@ from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError, PolicyError
 from tdrp_cli.outputs import check_parent
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.callbacks import Checkpoints, EpisodeStats, TrainProgress, save_atomically
+from tdrp_cli.rl.callbacks import (
+    BEST_POLICY,
+    BestPolicy,
+    Checkpoints,
+    EpisodeStats,
+    TrainProgress,
+    read_best,
+    save_atomically,
+)
 from tdrp_cli.rl.presets import PPOPreset
 
 CHECKPOINTS = "checkpoints"
@@ -100,6 +108,9 @@ class TrainSummary:
     shaped_return: float
     seconds: float
     interrupted: bool
+    best_policy: Path | None = None  # best.zip: the best training success rate's policy
+    best_success_rate: float = 0.0
+    best_at: int | None = None
 
 
 def versions() -> dict[str, str]:
@@ -242,7 +253,11 @@ def train(
         (config.run_dir / "progress.csv").rename(config.run_dir / f"progress.before-{done_steps}.csv")
     model.set_logger(configure(str(config.run_dir), ["csv", "tensorboard"]))
     stats = EpisodeStats(config.run_dir / "curve.csv", config.timesteps, on_progress)
-    callbacks = [stats, Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every)]
+    callbacks = [
+        stats,
+        BestPolicy(stats, config.run_dir),
+        Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every),
+    ]
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
@@ -267,6 +282,7 @@ def train(
     if not interrupted:
         save_atomically(model, policy)
     summary = stats.summary()
+    best = read_best(config.run_dir)
     result = TrainSummary(
         config.run_dir,
         policy,
@@ -277,8 +293,10 @@ def train(
         summary["shaped_return"],
         seconds,
         interrupted,
+        config.run_dir / BEST_POLICY if best["timesteps"] is not None else None,
+        best["success_rate"],
+        best["timesteps"],
     )
-    (config.run_dir / "summary.json").write_text(
-        json.dumps({**result.__dict__, "run_dir": str(result.run_dir), "policy": str(result.policy)}, indent=2) + "\n"
-    )
+    paths = {key: str(value) for key, value in result.__dict__.items() if isinstance(value, Path)}
+    (config.run_dir / "summary.json").write_text(json.dumps({**result.__dict__, **paths}, indent=2) + "\n")
     return result
