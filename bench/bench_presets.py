@@ -1,25 +1,47 @@
-"""Why the maze presets are what they are: PPO on maze:medium with the TDRP reward (step 25,
-paper form), one seed each, 150k steps: the paper's Table 3 PPO against the maze preset, and the
-maze preset's lambda * d(s_0) at 0.25, 0.5 and 1.0."""
+"""Why the maze presets are what they are, in two parts (runs cached in bench/out/presets):
+
+- `medium`: PPO on maze:medium with the TDRP reward (step 25, paper form), one seed each, 150k
+  steps: the paper's Table 3 PPO against the maze preset, and the maze preset's lambda * d(s_0)
+  at 0.25, 0.5 and 1.0;
+- `detour`: PPO on maze:detour shaped by the true shortest-path distance, which has no false
+  minimum, so a seed that fails there fails for PPO's reasons, not the distance's: the maze preset
+  against a longer discount, longer rollouts and a smaller learning rate, 3 seeds x 300k steps.
+  Prints success at 100k, the best and the final success, and the best success's step: a seed
+  that reached 100% and ended at 0% unlearned.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from tdrp_cli.data.reader import load_dataset
-from tdrp_cli.encoder.fit import FitConfig, fit_encoder
-from tdrp_cli.goals import make_goals
-from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.callbacks import read_curve
-from tdrp_cli.rl.presets import MAZE, PAPER
-from tdrp_cli.rl.train import TrainConfig, train
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_shaping import TrueDistance, best  # noqa: E402
+
+from tdrp_cli.data.reader import load_dataset  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
+from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
+from tdrp_cli.goals import make_goals  # noqa: E402
+from tdrp_cli.reward.model import RewardModel  # noqa: E402
+from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
+from tdrp_cli.rl.presets import MAZE, PAPER, PPOPreset  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "presets"
+DETOUR_VARIANTS = {
+    "maze preset": {},
+    "gamma 0.995": {"gamma": 0.995},
+    "gamma 0.999": {"gamma": 0.999},
+    "n_steps 256": {"n_steps": 256},
+    "lr 1e-4": {"learning_rate": 1e-4},
+}
 
 
 def success_at(curve: dict, step: int) -> float:
@@ -27,12 +49,21 @@ def success_at(curve: dict, step: int) -> float:
     return float(curve["success_rate"][index])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, default=150_000)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    OUT.mkdir(parents=True, exist_ok=True)
+def cached_run(run: Path, env: str, ppo: PPOPreset, steps: int, seed: int, reward) -> dict:
+    """The run's learning curve, training it first unless a finished run is there."""
+    if not (run / "summary.json").exists():
+        if run.exists():
+            shutil.rmtree(run)
+        train(
+            TrainConfig(
+                env=env, run_dir=run, ppo=ppo, preset="bench", timesteps=steps, seed=seed, checkpoint_every=steps
+            ),
+            reward=reward,
+        )
+    return read_curve(run / "curve.csv") | {"seconds": json.loads((run / "summary.json").read_text())["seconds"]}
+
+
+def medium(steps: int, seed: int) -> None:
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
     encoder = fit_encoder(data, FitConfig(method="tdrp", step=25, epochs=20, val_frac=0.0)).encoder
     goals = make_goals(encoder, data)
@@ -42,29 +73,61 @@ def main() -> None:
         ("maze PPO, shaping 0.5", MAZE, 0.5),
         ("maze PPO, shaping 1.0", MAZE, 1.0),
     ]
-    print(f"maze:medium, TDRP reward (step 25), seed {args.seed}, {args.steps:,} steps; shaping = lambda * d(s_0)")
+    print(f"maze:medium, TDRP reward (step 25), seed {seed}, {steps:,} steps; shaping = lambda * d(s_0)")
     print(f"{'arm':36s}{'@50k':>8s}{'@100k':>8s}{'@end':>8s}{'steps/s':>10s}")
     for name, ppo, shaping in arms:
         model = RewardModel(encoder, torch.from_numpy(goals.centres), shaping / goals.start_distance, "paper")
         run = OUT / name.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "").lower()
-        summary = train(
-            TrainConfig(
-                env="maze:medium",
-                run_dir=run,
-                ppo=ppo,
-                preset="bench",
-                timesteps=args.steps,
-                seed=args.seed,
-                checkpoint_every=args.steps,
-            ),
-            reward=model,
+        curve = cached_run(run, "maze:medium", ppo, steps, seed, model)
+        print(
+            f"{name:36s}{success_at(curve, 50_000):8.0%}{success_at(curve, 100_000):8.0%}"
+            f"{curve['success_rate'][-1]:8.0%}{curve['timesteps'][-1] / curve['seconds']:10,.0f}",
+            flush=True,
         )
-        curve = read_curve(run / "curve.csv")
+
+
+def detour(steps: int, seeds: int) -> None:
+    layout = MazeLayout.load("detour")
+    truth = TrueDistance(layout, 8, layout.cell_center(layout.start_cells[0]), "maze:detour")
+    print(f"\nmaze:detour, true shortest-path reward (paper form, 0.5), seeds 0..{seeds - 1}, {steps:,} steps")
+    print(f"{'PPO':16s}{'@100k':>18s}{'best':>18s}{'final':>18s}   best at (steps)")
+    for name, overrides in DETOUR_VARIANTS.items():
+        ppo = MAZE.with_overrides(**overrides)
+        tag = name.replace(" ", "-")
+        curves = [
+            cached_run(OUT / "detour" / f"{tag}-seed{s}", "maze:detour", ppo, steps, s, truth) for s in range(seeds)
+        ]
+        full = [c["episodes"] >= 100 for c in curves]
+        peaks = [best(c) for c in curves]
+        best_at = [
+            int(c["timesteps"][f][np.argmax(c["success_rate"][f])]) if f.any() else 0
+            for c, f in zip(curves, full, strict=True)
+        ]
+
+        def cell(values: list[float]) -> str:
+            return f"{np.mean(values):4.0%} " + "/".join(f"{v:.0%}" for v in values)
 
         print(
-            f"{name:36s}{success_at(curve, 50_000):8.0%}{success_at(curve, 100_000):8.0%}{summary.success_rate:8.0%}"
-            f"{summary.timesteps / summary.seconds:10,.0f}"
+            f"{name:16s}{cell([success_at(c, 100_000) for c in curves]):>18s}{cell(peaks):>18s}"
+            f"{cell([float(c['success_rate'][-1]) for c in curves]):>18s}   "
+            + " / ".join(f"{b // 1000}k" for b in best_at),
+            flush=True,
         )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--parts", default="medium,detour")
+    parser.add_argument("--steps", type=int, default=None, help="Default 150k (medium), 300k (detour).")
+    parser.add_argument("--seed", type=int, default=0, help="The medium part's seed.")
+    parser.add_argument("--seeds", type=int, default=3, help="The detour part's seeds.")
+    args = parser.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    parts = args.parts.split(",")
+    if "medium" in parts:
+        medium(args.steps or 150_000, args.seed)
+    if "detour" in parts:
+        detour(args.steps or 300_000, args.seeds)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
-"""Shaping comparison on a maze (fixed start, sparse reward; `--maze medium|detour`), several
-seeds, in one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper's TDRP
-reward, paper and potential forms; the stitched shortest-path encoder (`--method qrl`), also
-fitted with random-action episodes added (`qrl-mixed`), and either trained online beside PPO
-(`-online`: `train --online --online-method qrl` on the same logged data and the policy's own
-episodes); and a reference arm shaped with the maze's true shortest-path distance. Encoders are
-fitted on the shipped random-start expert data of that maze (with `--distractors N`: the same
-protocol collected on `maze:<maze>?distractors=N`, as bench_distance.py does). Prints success at 50k/100k/300k
-steps and the steps to first reach 80%, writes a PNG of success against steps, and times `train`
-with the reward model against without (same steps, same dynamics: lambda = 0).
+"""Shaping comparison on a maze (fixed start, sparse reward; `--maze medium|detour`), several seeds, in
+one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper's TDRP reward, paper
+and potential forms; the stitched shortest-path encoder (`--method qrl`), also fitted with random-
+action episodes added (`qrl-mixed`), and either trained online beside PPO (`-online`: `train
+--online --online-method qrl` on the same logged data and the policy's own episodes); and a
+reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the shipped
+random-start expert data of that maze (with `--distractors N`: the same protocol collected on
+`maze:<maze>?distractors=N`, as bench_distance.py does). Prints success at 50k/100k/300k steps, the
+best success of the run (what `train` keeps as best.zip) and the steps to first reach 80%, writes a
+PNG of success against steps, and times `train` with the reward model against without (same steps,
+same dynamics: lambda = 0).
 """
 
 from __future__ import annotations
@@ -210,6 +211,12 @@ def at(curve: dict, step: int) -> float:
     return float(curve["success_rate"][min(index, len(curve["timesteps"]) - 1)])
 
 
+def best(curve: dict, window: int = 100) -> float:
+    """The best success rate over a full window of episodes: what `train` keeps as best.zip."""
+    full = curve["episodes"] >= window
+    return float(curve["success_rate"][full].max()) if full.any() else 0.0
+
+
 def first_reach(curve: dict, level: float = 0.8, min_episodes: int = 20) -> float:
     """Env steps at which the success rate first reaches `level`, once it rests on enough episodes."""
     hit = np.flatnonzero((curve["success_rate"] >= level) & (curve["episodes"] >= min_episodes))
@@ -233,7 +240,9 @@ def main() -> None:
         f"{env}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
         "training episodes"
     )
-    print(f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'to 80%':>18s}")
+    print(
+        f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'best':>16s}{'to 80%':>18s}"
+    )
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
     for arm in arms(args.maze, args.encoder_step, args.arms.split(","), args.distractors):
@@ -248,6 +257,8 @@ def main() -> None:
             f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves) for m in marks
         ]
         reach = [first_reach(c) for c in curves]
+        peaks = [best(c) for c in curves]
+        cells.append(f"{np.mean(peaks):6.0%} " + "/".join(f"{p:.0%}" for p in peaks))
         print(
             f"{arm.name:34s}"
             + "".join(f"{c:>16s}" for c in cells)
