@@ -54,6 +54,7 @@ def cached_run(run: Path, env: str, ppo: PPOPreset, steps: int, seed: int, rewar
     if not (run / "summary.json").exists():
         if run.exists():
             shutil.rmtree(run)
+        run.parent.mkdir(parents=True, exist_ok=True)
         train(
             TrainConfig(
                 env=env, run_dir=run, ppo=ppo, preset="bench", timesteps=steps, seed=seed, checkpoint_every=steps
