@@ -15,7 +15,9 @@ import json
 import time
 from pathlib import Path
 
-from tdrp_cli.collect import CollectConfig, collect
+from bench_cache import collected
+
+from tdrp_cli.collect import CollectConfig
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder
 from tdrp_cli.encoder.metrics import evaluate
@@ -40,10 +42,7 @@ MAZES = {
 
 
 def dataset(spec: str, episodes: int, seed: int, name: str) -> Path:
-    path = OUT / f"{name}.mcap"
-    if not path.exists():
-        collect(CollectConfig(spec, path, policy="expert", episodes=episodes, seed=seed))
-    return path
+    return collected(CollectConfig(spec, OUT / f"{name}.mcap", policy="expert", episodes=episodes, seed=seed))
 
 
 def arms(steps: list[int], methods: list[str]) -> list[tuple[str, FitConfig]]:

@@ -37,9 +37,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cache import collected, trained  # noqa: E402
 from bench_shaping import TrueDistance, at, first_reach, reward_model  # noqa: E402
 
-from tdrp_cli.collect import CollectConfig, collect, episode_seed, rollout  # noqa: E402
+from tdrp_cli.collect import CollectConfig, episode_seed, rollout  # noqa: E402
 from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.encoder.io import load_encoder, save_encoder  # noqa: E402
@@ -51,7 +52,7 @@ from tdrp_cli.policies import PPOPolicy  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig, train, versions  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig, versions  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 MAZES = {"medium": "maze:medium", "medium-d16": "maze:medium?distractors=16"}
@@ -95,11 +96,7 @@ class Scale:
 
 
 def dataset(out: Path, spec: str, episodes: int, seed: int, name: str, policy: str = "expert") -> Dataset:
-    path = out / "data" / f"{name}.mcap"
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        collect(CollectConfig(spec, path, policy=policy, episodes=episodes, seed=seed))
-    return load_dataset(path)
+    return load_dataset(collected(CollectConfig(spec, out / "data" / f"{name}.mcap", policy, episodes, seed)))
 
 
 def random_start(spec: str) -> str:
@@ -166,19 +163,11 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
 
 def ppo(out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None) -> Path:
     """One PPO run (cached): its run directory."""
-    run_dir = out / "runs" / f"{name}-seed{seed}"
-    if not (run_dir / "summary.json").exists():
-        if run_dir.exists():  # an interrupted run: start it again
-            import shutil
-
-            shutil.rmtree(run_dir)
-        run_dir.parent.mkdir(parents=True, exist_ok=True)
-        config = TrainConfig(
-            env=env, run_dir=run_dir, ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
-            checkpoint_every=steps, init_policy=init,
-        )  # fmt: skip
-        train(config, reward=reward)
-    return run_dir
+    config = TrainConfig(
+        env=env, run_dir=out / "runs" / f"{name}-seed{seed}", ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
+        checkpoint_every=steps, init_policy=init,
+    )  # fmt: skip
+    return trained(config, reward)
 
 
 def shaping_part(out: Path, tag: str, scale: Scale) -> dict:

@@ -13,8 +13,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -22,6 +20,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cache import curve_and_seconds, trained  # noqa: E402
 from bench_shaping import TrueDistance, best  # noqa: E402
 
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
@@ -29,9 +28,8 @@ from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
-from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
 from tdrp_cli.rl.presets import MAZE, PAPER, PPOPreset  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "presets"
@@ -50,18 +48,12 @@ def success_at(curve: dict, step: int) -> float:
 
 
 def cached_run(run: Path, env: str, ppo: PPOPreset, steps: int, seed: int, reward) -> dict:
-    """The run's learning curve, training it first unless a finished run is there."""
-    if not (run / "summary.json").exists():
-        if run.exists():
-            shutil.rmtree(run)
-        run.parent.mkdir(parents=True, exist_ok=True)
-        train(
-            TrainConfig(
-                env=env, run_dir=run, ppo=ppo, preset="bench", timesteps=steps, seed=seed, checkpoint_every=steps
-            ),
-            reward=reward,
-        )
-    return read_curve(run / "curve.csv") | {"seconds": json.loads((run / "summary.json").read_text())["seconds"]}
+    """The run's learning curve (with its wall time), training it first unless it is done."""
+    config = TrainConfig(
+        env=env, run_dir=run, ppo=ppo, preset="bench", timesteps=steps, seed=seed, checkpoint_every=steps
+    )
+    curve, seconds = curve_and_seconds(trained(config, reward))
+    return curve | {"seconds": seconds}
 
 
 def medium(steps: int, seed: int) -> None:

@@ -14,8 +14,6 @@ same dynamics: lambda = 0).
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,8 +24,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from bench_cache import collected, curve_and_seconds, trained  # noqa: E402
 
-from tdrp_cli.collect import CollectConfig, collect  # noqa: E402
+from tdrp_cli.collect import CollectConfig  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
@@ -35,7 +34,6 @@ from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
 from tdrp_cli.envs.maze_truth import FreeSpaceGrid  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel, preset_lambda  # noqa: E402
-from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
 from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
 
@@ -116,22 +114,16 @@ def tag_of(maze: str, distractors: int) -> str:
 
 def random_episodes(maze: str, distractors: int = 0) -> Path:
     """200 random-action episodes of 100 steps from random starts: data off the experts' paths."""
-    path = OUT / f"{tag_of(maze, distractors)}-random.mcap"
-    if not path.exists():
-        spec = f"{env_spec(maze, distractors)}{'&' if distractors else '?'}start=random&max_steps=100"
-        collect(CollectConfig(spec, path, policy="random", episodes=200, seed=5000))
-    return path
+    spec = f"{env_spec(maze, distractors)}{'&' if distractors else '?'}start=random&max_steps=100"
+    return collected(CollectConfig(spec, OUT / f"{tag_of(maze, distractors)}-random.mcap", "random", 200, 5000))
 
 
 def expert_episodes(maze: str, distractors: int = 0) -> Path:
     """The shipped random-start expert data; with distractors, the same protocol collected here."""
     if not distractors:
         return ROOT / "datasets" / f"maze-{maze}-expert.mcap"
-    path = OUT / f"{tag_of(maze, distractors)}-expert.mcap"
-    if not path.exists():
-        spec = f"{env_spec(maze, distractors)}&start=random"
-        collect(CollectConfig(spec, path, policy="expert", episodes=200, seed=0))
-    return path
+    spec = f"{env_spec(maze, distractors)}&start=random"
+    return collected(CollectConfig(spec, OUT / f"{tag_of(maze, distractors)}-expert.mcap", "expert", 200, 0))
 
 
 def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[Arm]:
@@ -184,13 +176,8 @@ def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[
 
 
 def run(arm: Arm, env: str, seed: int, steps: int, tag: str, maze_tag: str) -> tuple[dict, float]:
-    """One PPO run, cached by arm, seed and length (an interrupted run starts again)."""
+    """One PPO run, cached by arm, seed and length: its learning curve and wall time."""
     run_dir = OUT / maze_tag / (f"{tag}-seed{seed}" + ("" if steps == 300_000 else f"-{steps}steps"))
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
-    if (run_dir / "summary.json").exists():
-        return read_curve(run_dir / "curve.csv"), json.loads((run_dir / "summary.json").read_text())["seconds"]
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
     config = TrainConfig(
         env=env,
         run_dir=run_dir,
@@ -202,8 +189,7 @@ def run(arm: Arm, env: str, seed: int, steps: int, tag: str, maze_tag: str) -> t
         online=bool(arm.online),
         online_options=arm.online,
     )
-    summary = train(config, reward=arm.reward)
-    return read_curve(run_dir / "curve.csv"), summary.seconds
+    return curve_and_seconds(trained(config, arm.reward))
 
 
 def at(curve: dict, step: int) -> float:
