@@ -80,11 +80,17 @@ def medium(steps: int, seed: int) -> None:
 
 
 def detour(steps: int, seeds: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(DETOUR_VARIANTS), figsize=(3.2 * len(DETOUR_VARIANTS), 3), sharey=True)
     layout = MazeLayout.load("detour")
     truth = TrueDistance(layout, 8, layout.cell_center(layout.start_cells[0]), "maze:detour")
     print(f"\nmaze:detour, true shortest-path reward (paper form, 0.5), seeds 0..{seeds - 1}, {steps:,} steps")
     print(f"{'PPO':16s}{'@100k':>18s}{'best':>18s}{'final':>18s}   best at (steps)")
-    for name, overrides in DETOUR_VARIANTS.items():
+    for ax, (name, overrides) in zip(axes, DETOUR_VARIANTS.items(), strict=True):
         ppo = MAZE.with_overrides(**overrides)
         tag = name.replace(" ", "-")
         curves = [
@@ -106,6 +112,16 @@ def detour(steps: int, seeds: int) -> None:
             + " / ".join(f"{b // 1000}k" for b in best_at),
             flush=True,
         )
+        for seed, curve in enumerate(curves):
+            ax.plot(curve["timesteps"], curve["success_rate"], label=f"seed {seed}")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("env steps")
+    axes[0].set_ylabel("success (last 100 episodes)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("maze:detour, PPO shaped by the true shortest-path distance", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(OUT / "detour-unlearning.png", dpi=120)
+    print(f"wrote {OUT / 'detour-unlearning.png'}")
 
 
 def main() -> None:
