@@ -60,6 +60,16 @@ def test_no_successful_episode_is_refused():
         raise AssertionError("no error")
 
 
+def test_held_out_episodes_without_success_still_get_a_validation_loss():
+    train = line_world(np.random.default_rng(0), episodes=20)
+    held = line_world(np.random.default_rng(1), episodes=5)
+    failed = EpisodeStates(held.states, held.starts, held.sizes, held.source, np.zeros(5, bool))
+    objective = QrlObjective(5, 64, train)
+    model = torch.nn.Linear(2, 4)
+    loss = objective.validation(model, failed)
+    assert np.isfinite(loss) and loss != objective.validation(model, held)
+
+
 def test_same_seed_same_weights():
     data = load_dataset(SHIPPED).subset(np.arange(30))
     config = FitConfig(method="qrl", step=10, dim=8, hidden=(32, 32), epochs=3, seed=2)

@@ -115,14 +115,29 @@ class QrlObjective:
 
     @torch.no_grad()
     def validation(self, model: torch.nn.Module, val: EpisodeStates) -> float:
-        """The Lagrangian on held-out episodes (same multipliers), over a fixed sample."""
+        """The Lagrangian on held-out episodes (same multipliers), over a fixed sample. Held-out
+        episodes without a success borrow the training goal states, so the figure still exists."""
+        if val.success is None or not val.success.any():
+            val = self._with_training_goals(val)
         try:
             held = QrlObjective(self.step, self.batch, val)
-        except DatasetError:
+        except DatasetError:  # no held-out transition
             return float("nan")
         held.raw_multipliers = self.raw_multipliers
         rng = np.random.default_rng(0)
         return float(np.mean([float(held.lagrangian(model, rng)[0]) for _ in range(4)]))
+
+    def _with_training_goals(self, val: EpisodeStates) -> EpisodeStates:
+        """`val` plus one single-state successful episode per training goal state."""
+        goals = self.states[self.goals].numpy()
+        n = len(goals)
+        return EpisodeStates(
+            np.concatenate([val.states, goals]),
+            np.concatenate([val.starts, len(val.states) + np.arange(n)]).astype(np.int64),
+            np.concatenate([val.sizes, np.ones(n, np.int64)]),
+            np.concatenate([val.source, np.full(n, -1)]),
+            np.concatenate([np.zeros(len(val.sizes), bool) if val.success is None else val.success, np.ones(n, bool)]),
+        )
 
     def multipliers(self) -> dict[str, float]:
         values = F.softplus(self.raw_multipliers).detach().tolist()
