@@ -53,11 +53,13 @@ bench-paper: $(STAMP)
 	$(BIN)/python bench/bench_paper.py
 
 # Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
-# comparisons on maze:medium and maze:detour (about an hour each on 2 cores).
+# comparisons on maze:medium, maze:detour and the detour with 16 distractors (about an hour each
+# on 2 cores), and the PPO settings behind the maze preset (about an hour).
 bench-research: $(STAMP)
 	$(BIN)/python bench/bench_distance.py
 	$(BIN)/python bench/bench_shaping.py --maze medium
 	$(BIN)/python bench/bench_shaping.py --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
+	$(BIN)/python bench/bench_shaping.py --maze detour --distractors 16 --arms raw,tdrp,qrl,qrl-online,true --skip-overhead
 	$(BIN)/python bench/bench_presets.py
 
 lint: $(STAMP)

@@ -257,7 +257,7 @@ def main() -> None:
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (last 100 episodes)")
-    ax.set_title(f"{env}: PPO with shaped rewards ({args.seeds} seeds; band: min to max)")
+    ax.set_title(f"{env}: PPO with shaped rewards\n({args.seeds} seeds; band: min to max)", fontsize=10)
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
     fig.tight_layout()
