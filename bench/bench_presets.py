@@ -21,7 +21,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_cache import curve_and_seconds, trained  # noqa: E402
-from bench_shaping import TrueDistance, best  # noqa: E402
+from bench_shaping import TrueDistance, at, peak  # noqa: E402
 
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
@@ -40,11 +40,6 @@ DETOUR_VARIANTS = {
     "n_steps 256": {"n_steps": 256},
     "lr 1e-4": {"learning_rate": 1e-4},
 }
-
-
-def success_at(curve: dict, step: int) -> float:
-    index = min(int(np.searchsorted(curve["timesteps"], step)), len(curve["timesteps"]) - 1)
-    return float(curve["success_rate"][index])
 
 
 def cached_run(run: Path, env: str, ppo: PPOPreset, steps: int, seed: int, reward) -> dict:
@@ -73,7 +68,7 @@ def medium(steps: int, seed: int) -> None:
         run = OUT / name.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "").lower()
         curve = cached_run(run, "maze:medium", ppo, steps, seed, model)
         print(
-            f"{name:36s}{success_at(curve, 50_000):8.0%}{success_at(curve, 100_000):8.0%}"
+            f"{name:36s}{at(curve, 50_000):8.0%}{at(curve, 100_000):8.0%}"
             f"{curve['success_rate'][-1]:8.0%}{curve['timesteps'][-1] / curve['seconds']:10,.0f}",
             flush=True,
         )
@@ -96,18 +91,13 @@ def detour(steps: int, seeds: int) -> None:
         curves = [
             cached_run(OUT / "detour" / f"{tag}-seed{s}", "maze:detour", ppo, steps, s, truth) for s in range(seeds)
         ]
-        full = [c["episodes"] >= 100 for c in curves]
-        peaks = [best(c) for c in curves]
-        best_at = [
-            int(c["timesteps"][f][np.argmax(c["success_rate"][f])]) if f.any() else 0
-            for c, f in zip(curves, full, strict=True)
-        ]
+        peaks, best_at = zip(*(peak(c) for c in curves), strict=True)
 
         def cell(values: list[float]) -> str:
             return f"{np.mean(values):4.0%} " + "/".join(f"{v:.0%}" for v in values)
 
         print(
-            f"{name:16s}{cell([success_at(c, 100_000) for c in curves]):>18s}{cell(peaks):>18s}"
+            f"{name:16s}{cell([at(c, 100_000) for c in curves]):>18s}{cell(list(peaks)):>18s}"
             f"{cell([float(c['success_rate'][-1]) for c in curves]):>18s}   "
             + " / ".join(f"{b // 1000}k" for b in best_at),
             flush=True,

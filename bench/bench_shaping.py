@@ -197,10 +197,18 @@ def at(curve: dict, step: int) -> float:
     return float(curve["success_rate"][min(index, len(curve["timesteps"]) - 1)])
 
 
+def peak(curve: dict, window: int = 100) -> tuple[float, int]:
+    """The best success rate over a full window of episodes (what `train` keeps as best.zip) and
+    the env step it was reached at; (0.0, 0) before any window is full."""
+    full = np.flatnonzero(curve["episodes"] >= window)
+    if not len(full):
+        return 0.0, 0
+    at_best = full[np.argmax(curve["success_rate"][full])]
+    return float(curve["success_rate"][at_best]), int(curve["timesteps"][at_best])
+
+
 def best(curve: dict, window: int = 100) -> float:
-    """The best success rate over a full window of episodes: what `train` keeps as best.zip."""
-    full = curve["episodes"] >= window
-    return float(curve["success_rate"][full].max()) if full.any() else 0.0
+    return peak(curve, window)[0]
 
 
 def first_reach(curve: dict, level: float = 0.8, min_episodes: int = 20) -> float:

@@ -30,7 +30,6 @@ from tdrp_cli.rl.callbacks import (
     Checkpoints,
     EpisodeStats,
     TrainProgress,
-    read_best,
     save_atomically,
 )
 from tdrp_cli.rl.presets import PPOPreset
@@ -253,11 +252,8 @@ def train(
         (config.run_dir / "progress.csv").rename(config.run_dir / f"progress.before-{done_steps}.csv")
     model.set_logger(configure(str(config.run_dir), ["csv", "tensorboard"]))
     stats = EpisodeStats(config.run_dir / "curve.csv", config.timesteps, on_progress)
-    callbacks = [
-        stats,
-        BestPolicy(stats, config.run_dir),
-        Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every),
-    ]
+    keeper = BestPolicy(stats, config.run_dir)
+    callbacks = [stats, keeper, Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every)]
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
@@ -282,7 +278,7 @@ def train(
     if not interrupted:
         save_atomically(model, policy)
     summary = stats.summary()
-    best = read_best(config.run_dir)
+    best = keeper.best
     result = TrainSummary(
         config.run_dir,
         policy,
