@@ -1,4 +1,4 @@
-"""Roll out a policy in an env and record every episode to MCAP shards (one per worker process).
+"""Record rollouts (tdrp_cli.rollout) to MCAP shards, one per worker process.
 
 Episode i is reset with a seed derived from (seed, i) alone, so the same seed and policy give the
 same episodes whatever the number of workers. SIGINT stops at the next step: the open episode is
@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from tdrp_cli import __version__
+from tdrp_cli.artifacts import check_parent
 from tdrp_cli.data.schema import DatasetMeta
-from tdrp_cli.data.writer import EpisodeRecord, TrajectoryWriter, active_path
+from tdrp_cli.data.writer import TrajectoryWriter, active_path
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError
-from tdrp_cli.outputs import check_parent
-from tdrp_cli.policies import make_policy
+from tdrp_cli.rollout import StopFlag, episode_seed, make_policy, rollout
 
 
 @dataclass(frozen=True)
@@ -95,49 +95,6 @@ class CollectSummary:
     @property
     def success_rate(self) -> float:
         return self.successes / self.episodes if self.episodes else 0.0
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """The reset seed of episode `episode`: independent streams per (seed, episode)."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
-
-
-class StopFlag:
-    """Set by SIGINT; checked between steps so no write is ever cut in half."""
-
-    def __init__(self) -> None:
-        self.stopped = False
-
-    def __call__(self, signum, frame) -> None:
-        self.stopped = True
-
-
-def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) -> EpisodeRecord | None:
-    """Run one episode to its end; None if stopped midway."""
-    obs, _ = env.reset(seed=seed)
-    policy.reset(seed)
-    rows: list[tuple] = []
-    while True:
-        if stop is not None and stop.stopped:
-            return None
-        action = policy.act(obs)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        rows.append((obs, np.asarray(action, np.float32).reshape(-1), reward, terminated, truncated, info["success"]))
-        obs = next_obs
-        if terminated or truncated:
-            break
-    observations, actions, rewards, terms, truncs, succ = zip(*rows, strict=True)
-    return EpisodeRecord(
-        episode=episode,
-        seed=seed,
-        obs=np.stack(observations),
-        actions=np.stack(actions),
-        rewards=np.asarray(rewards, dtype=np.float32),
-        terminated=np.asarray(terms, dtype=bool),
-        truncated=np.asarray(truncs, dtype=bool),
-        success=np.asarray(succ, dtype=bool),
-        final_obs=np.asarray(obs, dtype=np.float32),
-    )
 
 
 def dataset_meta(config: CollectConfig, env, policy_name: str, dataset_id: str, shard: int) -> DatasetMeta:

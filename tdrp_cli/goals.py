@@ -14,8 +14,9 @@ import numpy as np
 import torch
 from sklearn.cluster import KMeans
 
+from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
 from tdrp_cli.data.reader import Dataset
-from tdrp_cli.encoder.io import atomic_torch_save, encoder_fingerprint, read_torch_file
+from tdrp_cli.encoder.io import encoder_fingerprint
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import DatasetError, ModelFileError, OptionError
 
@@ -109,6 +110,29 @@ class GoalSet:
             raise ModelFileError(f"{path}: malformed goals file ({exc})") from None
 
 
+def cluster_goals(
+    encoder: Encoder,
+    states: np.ndarray,
+    start_states: np.ndarray,
+    source: str = "final",
+    clusters: int = 10,
+    seed: int = 0,
+    env_spec: str = "",
+) -> GoalSet:
+    """Encode raw goal states and cluster them; `start_states` give the set's distance scale."""
+    centres = fit_centres(encoder.encode(states), clusters, seed)
+    start = goal_distance(encoder.encode(start_states), centres) if len(start_states) else [0.0]
+    return GoalSet(
+        centres,
+        source,
+        encoder_fingerprint(encoder),
+        len(states),
+        float(np.mean(start)),
+        env_spec,
+        states.astype(np.float32),
+    )
+
+
 def make_goals(encoder: Encoder, data: Dataset, source: str = "final", clusters: int = 10, seed: int = 0) -> GoalSet:
     """Encode the goal states of `data` and cluster them."""
     if data.obs.shape[1] != encoder.config.obs_dim:
@@ -116,14 +140,4 @@ def make_goals(encoder: Encoder, data: Dataset, source: str = "final", clusters:
             f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"
         )
     states = goal_states(data, source)
-    centres = fit_centres(encoder.encode(states), clusters, seed)
-    start = goal_distance(encoder.encode(data.obs[data.episode_starts]), centres) if data.num_episodes else [0.0]
-    return GoalSet(
-        centres,
-        source,
-        encoder_fingerprint(encoder),
-        len(states),
-        float(np.mean(start)),
-        data.meta.env_spec,
-        states.astype(np.float32),
-    )
+    return cluster_goals(encoder, states, data.obs[data.episode_starts], source, clusters, seed, data.meta.env_spec)

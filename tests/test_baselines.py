@@ -32,7 +32,7 @@ def test_baseline_file_is_a_drop_in_for_goals_and_shape(tmp_path, tiny_dataset, 
     assert fitted.code == 0, fitted.stderr
     metrics = fitted.json()
     assert metrics["epochs"] == (0 if method == "identity" else 2)
-    assert -1 <= metrics["val_tdrp_pairs_spearman"] <= 1
+    assert -1 <= metrics["val_encoder_pairs_spearman"] <= 1
     payload = torch.load(enc, weights_only=True)
     assert payload["format"] == "tdrp.encoder" and payload["method"] == method
     model, _ = load_encoder(enc)

@@ -8,7 +8,7 @@ from conftest import SHIPPED
 from tdrp_cli.collect import CollectConfig, collect
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder
-from tdrp_cli.encoder.metrics import evaluate
+from tdrp_cli.eval.metrics import evaluate
 from tdrp_cli.envs import parse_env_spec
 
 pytestmark = pytest.mark.slow
@@ -26,8 +26,8 @@ def test_ground_truth_spearman_on_maze_medium(tmp_path):
     encoder = fit_encoder(train, FitConfig(method="tdrp", step=50, epochs=20)).encoder
     report = evaluate(encoder, held, parse_env_spec("maze:medium"))
     for key in ("truth_spearman_still", "truth_spearman_moving"):
-        assert report[f"tdrp_{key}"] >= 0.93, report
-        assert report[f"tdrp_{key}"] > report[f"raw_{key}"], report
+        assert report[f"encoder_{key}"] >= 0.93, report
+        assert report[f"encoder_{key}"] > report[f"raw_{key}"], report
 
 
 def test_ground_truth_spearman_with_distractors(tmp_path):
@@ -37,10 +37,10 @@ def test_ground_truth_spearman_with_distractors(tmp_path):
     encoder = fit_encoder(train, FitConfig(method="tdrp", step=50, epochs=20)).encoder
     report = evaluate(encoder, held, parse_env_spec("maze:medium?distractors=16"))
     for key in ("truth_spearman_still", "truth_spearman_moving"):
-        assert report[f"tdrp_{key}"] >= 0.9, report
-    assert report["tdrp_truth_spearman_moving"] >= report["raw_truth_spearman_moving"] + 0.1, report
+        assert report[f"encoder_{key}"] >= 0.9, report
+    assert report["encoder_truth_spearman_moving"] >= report["raw_truth_spearman_moving"] + 0.1, report
     # the target is +0.1 here too; measured +0.085 to +0.106 over seeds and epochs (issue note)
-    assert report["tdrp_truth_spearman_still"] >= report["raw_truth_spearman_still"] + 0.05, report
+    assert report["encoder_truth_spearman_still"] >= report["raw_truth_spearman_still"] + 0.05, report
 
 
 @pytest.mark.parametrize("maze", ["medium", "detour"])
@@ -51,5 +51,5 @@ def test_qrl_descent_reaches_the_goal_from_most_of_the_maze(tmp_path, maze):
     held = expert_data(tmp_path, f"maze:{maze}?start=random", 100, 1000)
     encoder = fit_encoder(train, FitConfig(method="qrl", step=25, val_frac=0.0)).encoder
     report = evaluate(encoder, held, parse_env_spec(f"maze:{maze}"))
-    assert report["tdrp_descent"] >= 0.8, report
-    assert report["tdrp_descent"] > report["xy_descent"] + 0.2, report
+    assert report["encoder_descent"] >= 0.8, report
+    assert report["encoder_descent"] > report["xy_descent"] + 0.2, report

@@ -13,9 +13,10 @@ from PIL import Image
 from reference_loss import reference_loss
 
 from tdrp_cli.data.reader import load_dataset
-from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, fit_encoder, mean_loss
+from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import load_encoder
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.encoder.objectives.tdrp import mean_loss
 
 
 def random_episodes(rng, sizes, obs_dim=5):
@@ -87,7 +88,7 @@ def encoder_file(tmp_path_factory, tiny_dataset):
     )
     assert result.code == 0, result.stderr
     metrics = result.json()
-    assert metrics["epochs"] == 2 and metrics["val_loss"] > 0 and -1 <= metrics["val_tdrp_pairs_spearman"] <= 1
+    assert metrics["epochs"] == 2 and metrics["val_loss"] > 0 and -1 <= metrics["val_encoder_pairs_spearman"] <= 1
     assert "fit-encoder" in result.stderr
     return out
 
@@ -112,7 +113,7 @@ def test_eval_encoder_with_ground_truth(encoder_file, tiny_dataset):
     report = result.json()
     keys = ("pairs_spearman", "final_spearman", "truth_spearman_still", "truth_spearman_moving", "truth_spearman_goal")
     for key in (*keys, "descent", "goal_set_descent"):
-        assert -1 <= report[f"tdrp_{key}"] <= 1 and -1 <= report[f"raw_{key}"] <= 1, key
+        assert -1 <= report[f"encoder_{key}"] <= 1 and -1 <= report[f"raw_{key}"] <= 1, key
     assert report["true_descent"] == 1.0 and 0 < report["xy_descent"] < 1
     text = run_tdrp("eval-encoder", encoder_file, tiny_dataset)
     assert text.code == 0 and "Spearman" in text.stdout and "ground truth" not in text.stdout

@@ -125,11 +125,10 @@ def test_fast_decode_equals_protobuf_decode_of_every_message(tmp_path):
     assert [s.length for s in summaries] == data.episode_lengths.tolist()
 
 
-def test_protobuf_fallback_reads_a_foreign_writer(tmp_path):
-    """A writer that serializes with protobuf (zeros omitted, so no fixed layout) still reads."""
-    episodes = random_episodes(np.random.default_rng(2), 3, 8, 2)
+def write_foreign(path, episodes, empty_after: int | None = None) -> None:
+    """A writer that serializes with protobuf (zeros omitted, so no fixed layout); with
+    `empty_after`, an episode of zero steps (only its summary) follows that episode."""
     step_cls, episode_cls = message_classes()
-    path = tmp_path / "foreign.mcap"
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start()
@@ -140,7 +139,7 @@ def test_protobuf_fallback_reads_a_foreign_writer(tmp_path):
         ep_ch = writer.register_channel(
             EPISODE_TOPIC, "protobuf", writer.register_schema(EPISODE_TYPE, "protobuf", schema_data())
         )
-        for ep in episodes:
+        for k, ep in enumerate(episodes):
             for t in range(ep.length):
                 msg = step_cls(
                     episode=ep.episode,
@@ -155,11 +154,37 @@ def test_protobuf_fallback_reads_a_foreign_writer(tmp_path):
                 writer.add_message(step_ch, t, msg.SerializeToString(), t)
             summary = episode_cls(episode=ep.episode, length=ep.length, final_obs=ep.final_obs.tolist())
             writer.add_message(ep_ch, ep.length, summary.SerializeToString(), ep.length)
+            if k == empty_after:
+                empty = episode_cls(episode=12345, length=0, final_obs=ep.final_obs.tolist())
+                writer.add_message(ep_ch, ep.length + 1, empty.SerializeToString(), ep.length + 1)
         writer.finish()
+
+
+def test_protobuf_fallback_reads_a_foreign_writer(tmp_path):
+    episodes = random_episodes(np.random.default_rng(2), 3, 8, 2)
+    path = tmp_path / "foreign.mcap"
+    write_foreign(path, episodes)
     data = load_dataset(path)
     assert np.array_equal(data.obs, np.concatenate([e.obs for e in episodes]))
     assert np.array_equal(data.success, np.concatenate([e.success for e in episodes]))
     assert np.array_equal(data.final_obs, np.stack([e.final_obs for e in episodes]))
+
+
+def test_an_episode_of_zero_steps_reads_alike_streamed_and_loaded(tmp_path):
+    """Both readers group records into episodes in one place, so they agree (they did not)."""
+    from conftest import run_tdrp
+
+    episodes = random_episodes(np.random.default_rng(4), 3, 8, 2)
+    path = tmp_path / "zero.mcap"
+    write_foreign(path, episodes, empty_after=0)
+    data = load_dataset(path)
+    streamed = list(iter_episodes([path]))
+    assert data.episode_lengths.tolist() == [episodes[0].length, 0, episodes[1].length, episodes[2].length]
+    assert [e.summary.length for e in streamed] == data.episode_lengths.tolist()
+    assert np.array_equal(data.obs, np.concatenate([e.obs for e in streamed]))
+    assert np.array_equal(data.final_obs, np.stack([e.summary.final_obs for e in streamed]))
+    info = run_tdrp("info", path, "--json")
+    assert info.code == 0 and info.json()["episodes"] == 4, info.stderr
 
 
 def test_shipped_dataset_reads(shipped=None):

@@ -10,7 +10,7 @@ from scipy.stats import spearmanr
 
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer, fit_encoder
-from tdrp_cli.encoder.qrl import QrlObjective
+from tdrp_cli.encoder.objectives.qrl import QrlObjective
 
 SPEED = 0.01  # per step
 

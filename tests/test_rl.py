@@ -20,6 +20,7 @@ from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.wrapper import ShapedReward
+from tdrp_cli.rl.run_dir import RunDir
 
 ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
 TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "2", "--net-arch", "32,32"]
@@ -208,16 +209,17 @@ def test_train_writes_a_complete_run_directory(models, tmp_path):
     assert result.code == 0, result.stderr
     summary = result.json()
     assert summary["timesteps"] == 1024 and summary["shaped_return"] < summary["raw_return"]
-    config = json.loads((run / "config.json").read_text())
+    files = RunDir(run)
+    config = json.loads(files.config.read_text())
     assert config["reward"]["lambda"] > 0 and config["ppo"]["n_steps"] == 64 and config["preset"] == "maze"
-    assert (run / "command.txt").read_text().startswith("tdrp train")
-    assert "stable-baselines3" in json.loads((run / "versions.json").read_text())
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["ppo_1024_steps.zip", "ppo_512_steps.zip"]
+    assert files.command.read_text().startswith("tdrp train")
+    assert "stable-baselines3" in json.loads(files.versions.read_text())
+    assert sorted((run / "checkpoints").iterdir()) == [files.checkpoint(1024), files.checkpoint(512)]
     assert list(run.glob("events.out.tfevents*"))
-    header = (run / "progress.csv").read_text().splitlines()[0]
+    header = files.progress.read_text().splitlines()[0]
     assert "tdrp/success_rate" in header and "tdrp/shaped_return" in header and "tdrp/raw_return" in header
-    assert PPO.load(run / "policy.zip").num_timesteps == 1024  # plain SB3 loads it
-    evaluation = run_tdrp("evaluate", ENV, run / "policy.zip", "--episodes", "2", "--json")
+    assert PPO.load(files.policy).num_timesteps == 1024  # plain SB3 loads it
+    evaluation = run_tdrp("evaluate", ENV, files.policy, "--episodes", "2", "--json")
     assert evaluation.code == 0, evaluation.stderr
     assert set(evaluation.json()) == {"episodes", "success_rate", "mean_return", "mean_length"}
     again = run_tdrp("train", ENV, "-o", run, "--timesteps", "1024")
@@ -229,17 +231,18 @@ def test_resume_after_kill_9(tmp_path):
     args = ["train", ENV, "-o", str(run), "--timesteps", "20000", "--checkpoint-every", "1024", *TINY_PPO]
     proc = subprocess.Popen([*tdrp_command(), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    while time.time() < deadline and len(list((run / "checkpoints").glob("*.zip"))) < 2:
+    files = RunDir(run)
+    while time.time() < deadline and len(list(files.checkpoints.glob("*.zip"))) < 2:
         time.sleep(0.2)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    assert not (run / "policy.zip").exists()
+    assert not files.policy.exists()
     result = run_tdrp(
         "train", ENV, "-o", run, "--timesteps", "4096", "--checkpoint-every", "1024", *TINY_PPO, "--resume", "--json"
     )
     assert result.code == 0, result.stderr
-    assert result.json()["timesteps"] == 4096 and PPO.load(run / "policy.zip").num_timesteps == 4096
-    curve = np.loadtxt(run / "curve.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert result.json()["timesteps"] == 4096 and PPO.load(files.policy).num_timesteps == 4096
+    curve = np.loadtxt(files.curve, delimiter=",", skiprows=1, ndmin=2)
     assert curve[-1, 0] == 4096 and len(list(run.glob("config.resume-*.json"))) == 1
 
 
@@ -248,15 +251,25 @@ def test_train_keeps_the_policy_of_the_best_success_rate(tmp_path):
     env = "maze:umaze?start=random&max_steps=10"  # short episodes, some starting in the goal cell
     result = run_tdrp("train", env, "-o", run, "--timesteps", "3072", *TINY_PPO, "--json")
     assert result.code == 0, result.stderr
-    summary = result.json()
-    curve = np.loadtxt(run / "curve.csv", delimiter=",", skiprows=1, ndmin=2)
+    summary, files = result.json(), RunDir(run)
+    curve = np.loadtxt(files.curve, delimiter=",", skiprows=1, ndmin=2)
     full = curve[curve[:, 1] >= 100]  # rows whose 100-episode window is full
     assert len(full) and summary["best_success_rate"] == pytest.approx(full[:, 2].max())
     assert summary["best_at"] == int(full[np.argmax(full[:, 2]), 0])
-    assert json.loads((run / "best.json").read_text())["timesteps"] == summary["best_at"]
-    assert summary["best_policy"] == str(run / "best.zip")
-    assert PPO.load(run / "best.zip").num_timesteps == summary["best_at"]
-    assert run_tdrp("evaluate", env, run / "best.zip", "--episodes", "2").code == 0
+    assert files.read_best()["timesteps"] == summary["best_at"]
+    assert summary["best_policy"] == str(files.best_policy)
+    assert PPO.load(files.best_policy).num_timesteps == summary["best_at"]
+    assert run_tdrp("evaluate", env, files.best_policy, "--episodes", "2").code == 0
+
+
+def test_train_refuses_potential_shaping_made_for_another_discount(models, tmp_path):
+    """Potential-based shaping keeps the optimal policy only with the learner's own gamma."""
+    potential = tmp_path / "potential.pt"
+    made = run_tdrp("shape", models / "enc.pt", models / "goals.pt", "--form", "potential", "-o", potential)
+    assert made.code == 0, made.stderr
+    result = run_tdrp("train", ENV, "-o", tmp_path / "run", "--reward-model", potential, "--gamma", "0.95")
+    assert result.code == 2 and "gamma 0.99" in result.error_line() and "0.95" in result.error_line()
+    assert not (tmp_path / "run").exists()
 
 
 def test_train_refuses_a_reward_model_of_another_env(models, tmp_path):
@@ -269,7 +282,7 @@ def test_online_and_skill_chaining(models, tiny_dataset, tmp_path):
     first = tmp_path / "first"
     result = run_tdrp("train", ENV, "-o", first, "--timesteps", "1024", "--online", *TINY_PPO, "--json")
     assert result.code == 0, result.stderr
-    assert "tdrp/online_updates" in (first / "progress.csv").read_text().splitlines()[0]
+    assert "tdrp/online_updates" in RunDir(first).progress.read_text().splitlines()[0]
     assert (
         run_tdrp("goals", models / "enc.pt", tiny_dataset, "-o", tmp_path / "chain.pt", "--from", "initial").code == 0
     )
@@ -283,14 +296,14 @@ def test_online_and_skill_chaining(models, tiny_dataset, tmp_path):
         "--timesteps",
         "512",
         "--init-policy",
-        first / "policy.zip",
+        RunDir(first).policy,
         "--reward-model",
         tmp_path / "chain-reward.pt",
         *TINY_PPO,
         "--json",
     )
     assert result.code == 0, result.stderr
-    config = json.loads((second / "config.json").read_text())
+    config = json.loads(RunDir(second).config.read_text())
     assert config["init_policy"].endswith("policy.zip") and config["reward"]["mode"] == "chain"
     wrong = run_tdrp(
         "train",
@@ -300,11 +313,12 @@ def test_online_and_skill_chaining(models, tiny_dataset, tmp_path):
         "--timesteps",
         "512",
         "--init-policy",
-        first / "policy.zip",
+        RunDir(first).policy,
         *TINY_PPO[:-1],
         "64,64",
     )
     assert wrong.code == 2 and "does not match --net-arch" in wrong.error_line()
+    assert not (tmp_path / "third").exists()  # validated before anything is written: a retry is not blocked
 
 
 @pytest.mark.parametrize(

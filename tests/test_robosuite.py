@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import run_tdrp
 
-from tdrp_cli.collect import rollout
+from tdrp_cli.rollout import rollout
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env, make_expert
 from tdrp_cli.errors import EnvSpecError

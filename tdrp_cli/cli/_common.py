@@ -14,8 +14,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
+from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
 from tdrp_cli.errors import OptionError, TdrpError
-from tdrp_cli.outputs import check_new_output  # noqa: F401  (re-exported for the commands)
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors

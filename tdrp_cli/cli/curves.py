@@ -17,17 +17,13 @@ def curves_command(
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
     force: ForceOpt = False,
 ) -> None:
-    """Plot the learning curves (curve.csv) of one or more runs, labelled by directory name."""
-    from tdrp_cli.plots import plot_curves
-    from tdrp_cli.rl.callbacks import read_curve
+    """Plot the learning curves of one or more runs, labelled by directory name."""
+    from tdrp_cli.eval.plots import plot_curves
+    from tdrp_cli.rl.run_dir import RunDir
 
     if output.suffix.lower() != ".png":
         raise OptionError(f"{output}: the figure is written as PNG; name it .png")
     check_new_output(output, force)
-    curves = []
-    for run in runs:
-        if not (run / "curve.csv").is_file():
-            raise OptionError(f"{run}: not a run directory of tdrp train (no curve.csv)")
-        curves.append((run.name, read_curve(run / "curve.csv")))
+    curves = [(run.name, RunDir(run).read_curve()) for run in runs]
     plot_curves(curves, output, title)
     typer.echo(f"wrote {output}")

@@ -31,8 +31,8 @@ def eval_encoder_command(
     """Spearman figures on (held-out) episodes, each beside the same for raw observations."""
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
-    from tdrp_cli.encoder.metrics import evaluate
     from tdrp_cli.envs import parse_env_spec
+    from tdrp_cli.eval.metrics import evaluate
 
     model, header = load_encoder(encoder)
     spec = parse_env_spec(env) if env else None
@@ -43,8 +43,8 @@ def eval_encoder_command(
     typer.echo(f"{report['episodes']} episodes, {report['steps']} steps")
     typer.echo(f"{'':42s}{header.get('method', 'tdrp'):>8s}{'raw':>8s}")
     for key, label in ROWS:
-        if f"tdrp_{key}" in report:
-            typer.echo(f"{label:42s}{report[f'tdrp_{key}']:8.3f}{report[f'raw_{key}']:8.3f}")
+        if f"encoder_{key}" in report:
+            typer.echo(f"{label:42s}{report[f'encoder_{key}']:8.3f}{report[f'raw_{key}']:8.3f}")
     if "xy_descent" in report:
         typer.echo(f"{'descent: plain x-y distance':42s}{report['xy_descent']:8.3f}")
         typer.echo(f"{'descent: true shortest path':42s}{report['true_descent']:8.3f}")

@@ -18,7 +18,7 @@ def evaluate_command(
     json_out: JsonOpt = False,
 ) -> None:
     """Roll out a policy deterministically; report success rate, mean raw return and length."""
-    from tdrp_cli.rl.evaluate import evaluate_policy
+    from tdrp_cli.eval.policy import evaluate_policy
 
     bar, task, on_start = deferred_progress("evaluate", episodes)
 

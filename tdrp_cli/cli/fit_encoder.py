@@ -1,4 +1,7 @@
-"""`tdrp fit-encoder DATA... -o enc.pt`: train the TDRP encoder offline."""
+"""`tdrp fit-encoder DATA... -o enc.pt`: train the TDRP encoder offline.
+
+What the help says about each method (defaults, --step, torchrun) is read from the registry in
+encoder/objectives/, so it cannot drift from what the library does."""
 
 from __future__ import annotations
 
@@ -8,40 +11,46 @@ from typing import Annotated
 import typer
 
 from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, deferred_progress, parse_sizes, print_json
+from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, METHODS
+
+
+def _listed(names: list[str]) -> str:
+    return f"{', '.join(names[:-1])} and {names[-1]}" if len(names) > 1 else "".join(names)
+
+
+def _per_method(field: str) -> str:
+    """A default of every method, e.g. "[tdrp 20, qrl 200; identity none]"."""
+    trained = ", ".join(f"{m.name} {getattr(m, field)}" for m in METHODS.values() if m.trains)
+    untrained = ", ".join(f"{m.name} none" for m in METHODS.values() if not m.trains)
+    return f"[{trained}{'; ' + untrained if untrained else ''}]"
+
+
+METHOD_HELP = "; ".join(f"{m.name}: {m.help}" for m in METHODS.values()) + "."
+STEP_HELP = (
+    "; ".join(f"{m.name}: {m.step_help}" for m in METHODS.values() if m.uses_step)
+    + f"; unused by {_listed([m.name for m in METHODS.values() if not m.uses_step])}. "
+    f"{DEFAULT_STEP} is measured on the maze; the paper uses 50 for robosuite's longer episodes."
+)
+COMMAND_HELP = (
+    "Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states (or fit a baseline).\n\n"
+    "Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks), except --method "
+    f"{_listed([m.name for m in METHODS.values() if not m.distributed])}, whose extra weights train in one process."
+)
 
 
 def fit_encoder_command(
     data: DataArg,
     output: Annotated[Path, typer.Option("-o", "--output", help="Encoder file to write (.pt).")],
-    method: Annotated[
-        str,
-        typer.Option(
-            help="tdrp: the paper's loss (Eq. 2); qrl: shortest-path distance stitched across episodes; "
-            "baselines: vae (the posterior mean), contrastive (CURL-style InfoNCE on noisy views), "
-            "identity (normalised observations, nothing trained)."
-        ),
-    ] = "qrl",
-    step: Annotated[
-        int,
-        typer.Option(
-            help="tdrp: positives s_{t+1..t+step}, negatives s_{t+step+1..t+2*step}; "
-            "qrl: transitions per unit of distance; unused by the baselines."
-        ),
-    ] = 50,
+    method: Annotated[str, typer.Option(help=METHOD_HELP)] = DEFAULT_METHOD,
+    step: Annotated[int, typer.Option(help=STEP_HELP)] = DEFAULT_STEP,
     dim: Annotated[int, typer.Option(help="Embedding dimension.")] = 32,
     hidden: Annotated[str, typer.Option(help="Hidden layer sizes, comma-separated.")] = "256,256",
     activation: Annotated[str, typer.Option(help="relu, silu, elu or tanh.")] = "silu",
     epochs: Annotated[
         int | None,
-        typer.Option(
-            help="Passes over the data (every state an anchor once each) "
-            "[tdrp 20, qrl 200, vae 100, contrastive 120; identity none]."
-        ),
+        typer.Option(help=f"Passes over the data (every state an anchor once each) {_per_method('epochs')}."),
     ] = None,
-    batch: Annotated[
-        int | None,
-        typer.Option(help="Anchors per gradient step [tdrp 4096, qrl 1024, vae 256, contrastive 512; identity none]."),
-    ] = None,
+    batch: Annotated[int | None, typer.Option(help=f"Anchors per gradient step {_per_method('batch')}.")] = None,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
     val_frac: Annotated[float, typer.Option(help="Fraction of episodes held out for validation.")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the split, the initial weights and the batches.")] = 0,
@@ -49,11 +58,6 @@ def fit_encoder_command(
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Train phi so that ||phi(s_i) - phi(s_j)|| counts the transitions between states (or fit a baseline).
-
-    Runs under `torchrun --nproc_per_node=N` too (gloo on CPU; episodes split across ranks), except
-    --method vae and contrastive, whose extra weights train in one process.
-    """
     from tdrp_cli.encoder.distributed import init_from_env, is_main, shutdown
     from tdrp_cli.encoder.fit import EpochReport, FitConfig
     from tdrp_cli.encoder.train import fit_and_save
@@ -93,3 +97,6 @@ def fit_encoder_command(
     else:
         figures = ", ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}" for k, v in outcome.metrics.items())
         typer.echo(f"wrote {outcome.path}: {figures}")
+
+
+fit_encoder_command.__doc__ = COMMAND_HELP  # typer reads the help from the docstring

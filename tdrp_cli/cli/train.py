@@ -1,7 +1,13 @@
-"""`tdrp train ENV -o RUN_DIR [--reward-model reward.pt]`: PPO with or without the shaped reward."""
+"""`tdrp train ENV -o RUN_DIR [--reward-model reward.pt]`: PPO with or without the shaped reward.
+
+The learner's settings (`--lr`, `--n-steps`, ...) are not written here: each is a field of the
+preset (tdrp_cli.rl.presets), which carries its flag and help, and this module adds one option per
+field to the command's signature.
+"""
 
 from __future__ import annotations
 
+import inspect
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -9,26 +15,18 @@ from typing import Annotated
 import typer
 
 from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, deferred_progress, parse_sizes, print_json
+from tdrp_cli.rl.presets import settings
+
+LEARNER_SETTINGS = settings()
 
 
-def train_command(
+def _train(
     env: Annotated[str, typer.Argument(help="Env spec, e.g. maze:medium or robosuite:Door.", show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Run directory (created).")],
     reward_model: Annotated[Path | None, typer.Option(help="Reward model from `tdrp shape`.")] = None,
     timesteps: Annotated[int, typer.Option(help="Env steps in total.")] = 300_000,
     seed: Annotated[int, typer.Option(help="Seed of PPO and of the envs.")] = 0,
     preset: Annotated[str | None, typer.Option(help="PPO preset: paper (Table 3) or maze; default by env.")] = None,
-    num_envs: Annotated[int | None, typer.Option(help="Parallel envs (SubprocVecEnv).")] = None,
-    n_steps: Annotated[int | None, typer.Option(help="Rollout steps per env.")] = None,
-    lr: Annotated[float | None, typer.Option(help="Learning rate.")] = None,
-    gamma: Annotated[float | None, typer.Option(help="Discount.")] = None,
-    gae_lambda: Annotated[float | None, typer.Option(help="GAE lambda.")] = None,
-    ent_coef: Annotated[float | None, typer.Option(help="Entropy coefficient.")] = None,
-    vf_coef: Annotated[float | None, typer.Option(help="Value-loss coefficient.")] = None,
-    batch_size: Annotated[int | None, typer.Option(help="Minibatch size.")] = None,
-    n_epochs: Annotated[int | None, typer.Option(help="Epochs per update.")] = None,
-    clip_range: Annotated[float | None, typer.Option(help="PPO clip range.")] = None,
-    net_arch: Annotated[str | None, typer.Option(help="Policy and value MLP sizes, e.g. 256,128,64.")] = None,
     online: Annotated[
         bool, typer.Option(help="Keep training the encoder on the policy's episodes (Algorithm 1).")
     ] = False,
@@ -46,6 +44,7 @@ def train_command(
     vec_env: Annotated[str, typer.Option(help="subproc (SubprocVecEnv), dummy (one process) or auto.")] = "auto",
     resume: Annotated[bool, typer.Option(help="Continue the run in RUN_DIR from its newest checkpoint.")] = False,
     json_out: JsonOpt = False,
+    **learner: object,
 ) -> None:
     """PPO (stable-baselines3), with the shaped reward applied in a VecEnv wrapper."""
     from tdrp_cli.envs import parse_env_spec
@@ -54,23 +53,14 @@ def train_command(
     from tdrp_cli.rl.train import TrainConfig, train
 
     name, base = preset_for(parse_env_spec(env), preset)
-    ppo = base.with_overrides(
-        num_envs=num_envs,
-        n_steps=n_steps,
-        learning_rate=lr,
-        gamma=gamma,
-        gae_lambda=gae_lambda,
-        ent_coef=ent_coef,
-        vf_coef=vf_coef,
-        batch_size=batch_size,
-        n_epochs=n_epochs,
-        clip_range=clip_range,
-        net_arch=parse_sizes(net_arch, "--net-arch") if net_arch else None,
-    )
+    overrides = {key: learner.get(key) for key, *_ in LEARNER_SETTINGS}
+    for key, flag, kind, _ in LEARNER_SETTINGS:
+        if kind is tuple and overrides[key] is not None:
+            overrides[key] = parse_sizes(overrides[key], flag)
     config = TrainConfig(
         env=env,
         run_dir=output,
-        ppo=ppo,
+        ppo=base.with_overrides(**overrides),
         preset=name,
         timesteps=timesteps,
         seed=seed,
@@ -100,6 +90,10 @@ def train_command(
         summary = train(config, on_progress, on_start)
     finally:
         bar.stop()
+    _report(summary, json_out)
+
+
+def _report(summary, json_out: bool) -> None:
     result = {
         "run_dir": str(summary.run_dir),
         "policy": str(summary.policy),
@@ -131,3 +125,32 @@ def train_command(
         )
     if summary.interrupted:
         sys.exit(INTERRUPTED)
+
+
+def _with_learner_options(command):
+    """`command` with one keyword option per learner setting, after its own options."""
+    signature = inspect.signature(command, eval_str=True)
+    own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    extra = [
+        inspect.Parameter(
+            key,
+            inspect.Parameter.KEYWORD_ONLY,
+            default=None,
+            annotation=Annotated[
+                (str if kind is tuple else kind) | None, typer.Option(flag, help=help_text, show_default=False)
+            ],
+        )
+        for key, flag, kind, help_text in LEARNER_SETTINGS
+    ]
+    keyword_only = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own]
+
+    def train_command(**values) -> None:
+        command(**values)
+
+    train_command.__doc__ = command.__doc__
+    train_command.__signature__ = signature.replace(parameters=[*keyword_only, *extra])
+    train_command.__annotations__ = {p.name: p.annotation for p in [*keyword_only, *extra]}
+    return train_command
+
+
+train_command = _with_learner_options(_train)

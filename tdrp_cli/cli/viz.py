@@ -30,7 +30,7 @@ def viz_command(
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
     from tdrp_cli.envs import parse_env_spec
-    from tdrp_cli.viz import embedding_figure, landscape_figure
+    from tdrp_cli.eval.viz import embedding_figure, landscape_figure
 
     encoder_paths = [p for p in paths if p.suffix == ".pt"]
     data_paths = [p for p in paths if p.suffix != ".pt"]

@@ -42,6 +42,12 @@ from tdrp_cli.errors import DatasetError, TruncatedDatasetError
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
 
 
+def episode_offsets(lengths: np.ndarray) -> np.ndarray:
+    """(E,) int64 index of the first row of each of E episodes laid end to end."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    return np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths
+
+
 @dataclass(frozen=True)
 class EpisodeSummary:
     """The `/tdrp/episode` message: written once an episode has ended."""
@@ -123,7 +129,7 @@ class Dataset:
             terminated=self.terminated[rows],
             truncated=self.truncated[rows],
             success=self.success[rows],
-            episode_starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths,
+            episode_starts=episode_offsets(lengths),
             episode_lengths=lengths,
             episode_ids=self.episode_ids[episodes],
             episode_seeds=self.episode_seeds[episodes],
@@ -389,17 +395,31 @@ class ShardDecoder:
         )
 
 
-def iter_shard_episodes(path: Path) -> Iterator[tuple[DatasetMeta, Episode]]:
-    """Episodes of one shard, one at a time (memory: one episode)."""
-    decoder = ShardDecoder(path)
+def _joined(pieces: list[np.ndarray], layout: StepLayout) -> np.ndarray:
+    """Step record arrays as one (no copy for one piece; an empty one for an episode of 0 steps)."""
+    if len(pieces) == 1:
+        return pieces[0]
+    return np.concatenate(pieces) if pieces else layout.empty(0)
+
+
+def _episode_steps(path: Path, decoder: ShardDecoder) -> Iterator[tuple[EpisodeSummary, np.ndarray]]:
+    """Each episode summary of a shard with its steps, checked and in t order: the one grouping
+    of records into episodes, which both the streaming and the loading reader use."""
     pending: list[np.ndarray] = []
     for item in decoder.items():
         if isinstance(item, EpisodeSummary):
-            steps = np.concatenate(pending) if pending else decoder.layout.empty(0)
+            steps = _joined(pending, decoder.layout)
             pending = []
-            yield decoder.meta, _episode(path, item, steps)
+            yield item, _ordered_steps(path, item, steps)
         else:
             pending.append(item)
+
+
+def iter_shard_episodes(path: Path) -> Iterator[tuple[DatasetMeta, Episode]]:
+    """Episodes of one shard, one at a time (memory: one episode)."""
+    decoder = ShardDecoder(path)
+    for summary, steps in _episode_steps(path, decoder):
+        yield decoder.meta, _episode(summary, steps)
 
 
 def _ordered_steps(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> np.ndarray:
@@ -419,8 +439,7 @@ def _ordered_steps(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> np
     return mine[np.argsort(mine["t"], kind="stable")]
 
 
-def _episode(path: Path, summary: EpisodeSummary, steps: np.ndarray) -> Episode:
-    steps = _ordered_steps(path, summary, steps)
+def _episode(summary: EpisodeSummary, steps: np.ndarray) -> Episode:
     return Episode(
         summary,
         np.ascontiguousarray(steps["obs"]),
@@ -494,24 +513,18 @@ def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
     metas: list[DatasetMeta] = []
     for path in shards:
         decoder = ShardDecoder(path)
-        pending: list[np.ndarray] = []
-        for item in decoder.items():
-            if isinstance(item, EpisodeSummary):
-                steps = np.concatenate(pending) if len(pending) != 1 else pending[0]
-                pending = []
-                if columns is None:
-                    columns = _Columns(decoder.layout, capacity)
-                columns.add(_ordered_steps(path, item, steps))
-                summaries.append(item)
-            else:
-                pending.append(item)
+        for summary, steps in _episode_steps(path, decoder):
+            if columns is None:
+                columns = _Columns(decoder.layout, capacity)
+            columns.add(steps)
+            summaries.append(summary)
         metas.append(decoder.meta)
         _check_compatible(metas[0], shards[0], decoder.meta, path)
     meta = metas[0]
     if columns is None:
         columns = _Columns(StepLayout(meta.obs_dim, meta.action_dim), 0)
     lengths = np.array([s.length for s in summaries], dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if len(lengths) else lengths
+    starts = episode_offsets(lengths)
     return Dataset(
         **columns.result(),
         episode_starts=starts,

@@ -17,10 +17,10 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Sche
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from tdrp_cli.artifacts import atomic_output, check_new_output, temporary_path
 from tdrp_cli.data.schema import EPISODE_TOPIC, METADATA_NAME, STEP_TOPIC, message_classes
-from tdrp_cli.data.writer import CHUNK_SIZE, active_path
+from tdrp_cli.data.writer import CHUNK_SIZE
 from tdrp_cli.errors import DatasetError, OptionError
-from tdrp_cli.outputs import check_new_output
 
 
 @dataclass(frozen=True)
@@ -90,12 +90,13 @@ def _check_paths(broken: Path, fixed: Path, force: bool) -> None:
         raise DatasetError(f"{broken}: empty file, nothing to recover")
     if fixed.resolve() == broken.resolve():
         raise OptionError(f"{fixed}: the output must differ from the input (the input is never modified)")
+    if temporary_path(fixed).resolve() == broken.resolve():
+        raise OptionError(f"{fixed}: its temporary name is the input {broken}; choose another output name")
     check_new_output(fixed, force)
 
 
 def _write(salvage: _Salvage, fixed: Path) -> None:
-    tmp = active_path(fixed)
-    with open(tmp, "wb") as stream:
+    with atomic_output(fixed) as tmp, open(tmp, "wb") as stream:
         writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         writer.start(profile=salvage.header.profile, library=salvage.header.library)
         for record in salvage.metadata:
@@ -112,7 +113,6 @@ def _write(salvage: _Salvage, fixed: Path) -> None:
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
-    os.replace(tmp, fixed)
 
 
 def recover(broken: Path, fixed: Path, force: bool = False) -> RecoverReport:

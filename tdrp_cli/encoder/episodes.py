@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from tdrp_cli.data.reader import Dataset
+from tdrp_cli.data.reader import Dataset, episode_offsets
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class EpisodeStates:
     def from_dataset(cls, data: Dataset, episodes: np.ndarray) -> EpisodeStates:
         sizes = data.episode_lengths[episodes] + 1
         states = np.empty((int(sizes.sum()), data.obs.shape[1]), np.float32)
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        starts = episode_offsets(sizes)
         for at, e in zip(starts.tolist(), episodes.tolist(), strict=True):
             n = int(data.episode_lengths[e])
             states[at : at + n] = data.obs[data.episode_slice(e)]

@@ -1,53 +1,20 @@
-"""The encoder file: one versioned `torch.save` of tensors and primitives only, so that
-`torch.load(weights_only=True)` reads it and loading it can never run code."""
+"""The encoder file: one versioned `torch.save` of tensors and primitives (see artifacts.py)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from tdrp_cli import __version__
+from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.errors import ModelFileError
 
 ENCODER_FORMAT = "tdrp.encoder"
 ENCODER_VERSION = 1
-
-
-def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
-    """Write to a temporary name and rename: an interrupted save never leaves half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
-def read_torch_file(path: Path, kind: str, fmt: str, version: int) -> dict[str, Any]:
-    """`torch.load(weights_only=True)` of a versioned tdrp file (format `fmt`, `version`), with
-    every failure turned into a one-line error."""
-    if not path.is_file():
-        raise ModelFileError(f"{path}: no such file")
-    if path.stat().st_size == 0:
-        raise ModelFileError(f"{path}: empty file, not a {kind} file")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds on a foreign or damaged file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelFileError(f"{path}: not a {kind} file ({first[:160]})") from None
-    if not isinstance(payload, dict) or "format" not in payload:
-        raise ModelFileError(f"{path}: not a {kind} file (no format header)")
-    if payload["format"] != fmt:
-        raise ModelFileError(f"{path}: a {payload['format']!r} file, not a {kind} file")
-    if payload.get("version") != version:
-        raise ModelFileError(
-            f"{path}: {kind} format version {payload.get('version')}, this tdrp reads version {version}"
-        )
-    return payload
 
 
 def encoder_fingerprint(encoder: Encoder) -> str:

@@ -2,13 +2,30 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
+from scipy.special import expit
 from torch import nn
 
-ACTIVATIONS = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU, "tanh": nn.Tanh}
+
+class Activation(NamedTuple):
+    """One activation, as a torch module for training and as numpy for the reward's inference
+    (tdrp_cli.reward.inference): side by side, so the two cannot drift apart."""
+
+    torch: type[nn.Module]
+    numpy: Callable[[np.ndarray], np.ndarray]
+
+
+ACTIVATIONS = {
+    "relu": Activation(nn.ReLU, lambda h: np.maximum(h, 0.0)),
+    "silu": Activation(nn.SiLU, lambda h: h * expit(h)),
+    "elu": Activation(nn.ELU, lambda h: np.where(h > 0, h, np.expm1(np.minimum(h, 0.0)))),
+    "tanh": Activation(nn.Tanh, np.tanh),
+}
 
 
 @dataclass(frozen=True)
@@ -52,7 +69,7 @@ class Encoder(nn.Module):
             layers: list[nn.Module] = []
             width = config.obs_dim
             for hidden in config.hidden:
-                layers += [nn.Linear(width, hidden), ACTIVATIONS[config.activation]()]
+                layers += [nn.Linear(width, hidden), ACTIVATIONS[config.activation].torch()]
                 width = hidden
             layers.append(nn.Linear(width, config.dim))
             self.net = nn.Sequential(*layers)

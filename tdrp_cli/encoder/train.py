@@ -6,13 +6,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from tdrp_cli.artifacts import check_new_output
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.distributed import is_main, rank_and_world
-from tdrp_cli.encoder.fit import EpochReport, FitConfig, check_world, fit_encoder
+from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import save_encoder
-from tdrp_cli.encoder.metrics import evaluate
+from tdrp_cli.encoder.objectives import check_world, method
+from tdrp_cli.encoder.quality import held_out_figures, with_legacy_keys
 from tdrp_cli.errors import DatasetError
-from tdrp_cli.outputs import check_new_output
 
 
 @dataclass(frozen=True)
@@ -36,9 +37,11 @@ def fit_and_save(
     check_new_output(output, force)
     check_world(config.method, rank_and_world()[1])
     data = load_dataset(data_paths)
-    if config.method == "qrl" and not data.episode_success.any():
+    if method(config.method).needs_success and not data.episode_success.any():
         names = ", ".join(str(p) for p in data.shards)
-        raise DatasetError(f"{names}: --method qrl needs successful episodes (their final states are the goal)")
+        raise DatasetError(
+            f"{names}: --method {config.method} needs successful episodes (their final states are the goal)"
+        )
     if on_start is not None:
         on_start()
     result = fit_encoder(data, config, on_epoch)
@@ -52,8 +55,8 @@ def fit_and_save(
     if last is not None and last.val_loss is not None:
         metrics["val_loss"] = last.val_loss
     if len(result.val_episodes):
-        held = evaluate(result.encoder, data.subset(result.val_episodes), seed=config.seed)
-        metrics.update({f"val_{k}": v for k, v in held.items() if k.endswith("spearman")})
+        held = held_out_figures(result.encoder, data.subset(result.val_episodes), seed=config.seed)
+        metrics.update(with_legacy_keys({f"val_{k}": v for k, v in held.items()}))
     if is_main():
         summary = {
             "paths": [str(p) for p in data.shards],

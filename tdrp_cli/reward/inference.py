@@ -10,16 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.special import expit
 
-from tdrp_cli.encoder.model import Encoder
-
-ACTIVATIONS = {
-    "relu": lambda h: np.maximum(h, 0.0),
-    "silu": lambda h: h * expit(h),
-    "elu": lambda h: np.where(h > 0, h, np.expm1(np.minimum(h, 0.0))),
-    "tanh": np.tanh,
-}
+from tdrp_cli.encoder.model import ACTIVATIONS, Encoder
 
 
 class FrozenDistance:
@@ -38,7 +30,7 @@ class FrozenDistance:
             self.layers = [(w.T.float().numpy().copy(), b.float().numpy().copy()) for w, b in weights]
             self.centres = centres.float().numpy().copy()
         self.centre_norms = (self.centres**2).sum(axis=1)
-        self.activation = ACTIVATIONS[encoder.config.activation]
+        self.activation = ACTIVATIONS[encoder.config.activation].numpy
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = np.asarray(obs, dtype=np.float32)

@@ -16,17 +16,17 @@ import numpy as np
 import torch
 
 from tdrp_cli import __version__
-from tdrp_cli.encoder.io import atomic_torch_save, encoder_fingerprint, encoder_from_payload, read_torch_file
+from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
+from tdrp_cli.encoder.io import encoder_fingerprint, encoder_from_payload
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import ModelFileError, OptionError
+from tdrp_cli.goals import GoalSet
 from tdrp_cli.reward.inference import FrozenDistance
+from tdrp_cli.reward.interface import FORMS, shaped_rewards
+from tdrp_cli.reward.presets import default_preset, preset_lambda
 
 REWARD_FORMAT = "tdrp.reward"
 REWARD_VERSION = 1
-FORMS = ("paper", "potential")
-# The paper's Table 2 (robosuite); lambda for the maze is chosen relative to the distance scale.
-PRESETS = {"Door": 0.05, "Wipe": 0.01, "NutAssemblySquare": 0.005, "TwoArmPegInHole": 0.0002}
-MAZE_START_SHAPING = 0.5  # maze preset: lambda * (mean distance of the start states) = 0.5
 
 
 @dataclass
@@ -58,11 +58,47 @@ class RewardModel:
         """min_k ||phi(s) - c_k|| for a (N, obs_dim) batch, in one forward pass."""
         return self._distance(obs)
 
+    @classmethod
+    def from_goals(
+        cls,
+        encoder: Encoder,
+        goals: GoalSet,
+        lam: float | None = None,
+        preset: str | None = None,
+        form: str = "paper",
+        gamma: float = 0.99,
+        env_spec: str | None = None,
+        step: int = 0,
+    ) -> RewardModel:
+        """The one way a reward model is assembled (`shape`, online updates, benchmarks): lambda
+        given, or from `preset` (default: the one the env spec implies; see reward/presets.py)."""
+        if lam is not None and preset is not None:
+            raise OptionError("give --lambda or --preset, not both")
+        env_spec = goals.env_spec if env_spec is None else env_spec
+        if lam is None:
+            preset = preset or default_preset(env_spec)
+            if preset is None:
+                raise OptionError(f"no preset for {env_spec}; give --lambda")
+            lam = preset_lambda(preset, goals.start_distance)
+        if not 0 < gamma <= 1:
+            raise OptionError(f"--gamma must be in (0, 1], got {gamma}")
+        states = torch.from_numpy(goals.goal_states) if goals.goal_states is not None else None
+        centres = torch.from_numpy(goals.centres)
+        return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step)
+
     def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
         """Shaped rewards from the raw ones and the distances of s (before) and s' (after)."""
-        if self.form == "paper":
-            return rewards - self.lam * distance_after
-        return rewards - self.lam * (self.gamma * distance_after - distance_before)
+        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after)
+
+    def describe(self) -> dict:
+        return {
+            "kind": "reward model",
+            "lambda": self.lam,
+            "form": self.form,
+            "mode": self.mode,
+            "gamma": self.gamma,
+            "env_spec": self.env_spec,
+        }
 
     def shaped_return(self, states: np.ndarray, rewards: np.ndarray) -> float:
         """Sum of shaped rewards along s_0..s_T with raw rewards r_0..r_{T-1}."""
@@ -116,12 +152,3 @@ class RewardModel:
         except (KeyError, AttributeError, TypeError) as exc:
             raise ModelFileError(f"{path}: malformed reward model ({exc})") from None
 
-
-def preset_lambda(preset: str, start_distance: float) -> float:
-    """lambda of a preset: the paper's Table 2 for robosuite tasks; for the maze, the value that
-    makes the shaping of a start state lambda * d(s_0) = 0.5, whatever the encoder's scale."""
-    if preset in PRESETS:
-        return PRESETS[preset]
-    if preset == "maze":
-        return MAZE_START_SHAPING / max(start_distance, 1e-6)
-    raise OptionError(f"unknown preset {preset!r}: expected maze or one of {', '.join(PRESETS)}")

@@ -6,24 +6,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.io import encoder_fingerprint, load_encoder
-from tdrp_cli.envs.spec import parse_env_spec
 from tdrp_cli.errors import ModelFileError, OptionError
 from tdrp_cli.goals import GoalSet
-from tdrp_cli.reward.model import PRESETS, RewardModel, preset_lambda
-
-
-def default_preset(env_spec: str) -> str | None:
-    """The preset an env spec implies: its robosuite task's Table 2 entry, or `maze`."""
-    spec = parse_env_spec(env_spec)
-    if spec.family == "maze":
-        return "maze"
-    if spec.family == "robosuite" and spec.name in PRESETS:
-        return spec.name
-    return None
+from tdrp_cli.reward.model import RewardModel
 
 
 def make_reward_model(
@@ -34,33 +22,14 @@ def make_reward_model(
     form: str = "paper",
     gamma: float = 0.99,
 ) -> RewardModel:
+    """`tdrp shape`: the encoder and goals files, checked to belong together, made one model."""
     encoder, header = load_encoder(encoder_path)
     goals = GoalSet.load(goals_path)
     if goals.encoder_fingerprint != encoder_fingerprint(encoder):
         raise ModelFileError(f"{goals_path}: its centres were made with another encoder than {encoder_path}")
-    if lam is not None and preset is not None:
-        raise OptionError("give --lambda or --preset, not both")
     env_spec = header.get("data", {}).get("env_spec", goals.env_spec)
-    if lam is None:
-        preset = preset or default_preset(env_spec)
-        if preset is None:
-            raise OptionError(f"no preset for {env_spec}; give --lambda")
-        lam = preset_lambda(preset, goals.start_distance)
-    if not 0 < gamma <= 1:
-        raise OptionError(f"--gamma must be in (0, 1], got {gamma}")
-    states = torch.from_numpy(goals.goal_states) if goals.goal_states is not None else None
-    return RewardModel(
-        encoder,
-        torch.from_numpy(goals.centres),
-        float(lam),
-        form,
-        gamma,
-        goals.mode,
-        env_spec,
-        preset or "",
-        states,
-        int(header.get("train", {}).get("step", 0)),
-    )
+    step = int(header.get("train", {}).get("step", 0))
+    return RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
 
 
 @dataclass(frozen=True)

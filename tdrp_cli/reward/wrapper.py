@@ -12,13 +12,13 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from tdrp_cli.errors import OptionError
-from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.interface import Reward
 
 
 class ShapedReward(VecEnvWrapper):
     """With `model=None` it only keeps the statistics, so shaped and raw runs log alike."""
 
-    def __init__(self, venv: VecEnv, model: RewardModel | None = None):
+    def __init__(self, venv: VecEnv, model: Reward | None = None):
         super().__init__(venv)
         obs_dim = int(np.prod(venv.observation_space.shape))
         if model is not None and model.obs_dim != obs_dim:
@@ -74,7 +74,7 @@ class ShapedReward(VecEnvWrapper):
         self._last_obs = obs
         return obs, shaped.astype(np.float32), dones, infos
 
-    def set_model(self, model: RewardModel | None) -> None:
+    def set_model(self, model: Reward | None) -> None:
         """Swap the reward model (online TDRP refits it while PPO trains)."""
         self.model = model
         if model is not None and self._last_obs is not None:

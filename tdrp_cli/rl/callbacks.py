@@ -4,8 +4,6 @@ logger, the learning-curve CSV and the progress bar."""
 from __future__ import annotations
 
 import csv
-import json
-import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +12,8 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-CURVE_FIELDS = ["timesteps", "episodes", "success_rate", "raw_return", "shaped_return", "length"]
+from tdrp_cli.artifacts import atomic_output
+from tdrp_cli.rl.run_dir import CURVE_FIELDS, RunDir
 
 
 @dataclass(frozen=True)
@@ -89,17 +88,6 @@ class EpisodeStats(BaseCallback):
             )
 
 
-BEST_POLICY, BEST_RECORD = "best.zip", "best.json"
-
-
-def read_best(run_dir: Path) -> dict:
-    """The best training success rate a run kept a policy for, and when (0.0 and None: none yet)."""
-    record = run_dir / BEST_RECORD
-    if record.exists():
-        return json.loads(record.read_text())
-    return {"success_rate": 0.0, "timesteps": None}
-
-
 class BestPolicy(BaseCallback):
     """Keeps the policy of the best training success rate so far as `best.zip` (with `best.json`).
 
@@ -108,10 +96,10 @@ class BestPolicy(BaseCallback):
     `stats.recent` episodes (the stochastic policy, as in curve.csv), once the window is full.
     """
 
-    def __init__(self, stats: EpisodeStats, run_dir: Path):
+    def __init__(self, stats: EpisodeStats, run: RunDir):
         super().__init__()
-        self.stats, self.path, self.record = stats, run_dir / BEST_POLICY, run_dir / BEST_RECORD
-        self.best = read_best(run_dir)
+        self.stats, self.run = stats, run
+        self.best = run.read_best()
 
     def _on_step(self) -> bool:
         return True
@@ -123,41 +111,31 @@ class BestPolicy(BaseCallback):
         rate = self.stats.summary()["success_rate"]
         if rate > self.best["success_rate"]:
             self.best = {"success_rate": rate, "timesteps": int(self.num_timesteps)}
-            save_atomically(self.model, self.path)
-            tmp = self.record.with_name(self.record.name + ".tmp")
-            tmp.write_text(json.dumps(self.best) + "\n")
-            os.replace(tmp, self.record)
-
-
-def read_curve(path: Path) -> dict[str, np.ndarray]:
-    """The learning curve a run wrote, as columns."""
-    with open(path, newline="") as stream:
-        rows = list(csv.DictReader(stream))
-    return {key: np.array([float(r[key]) for r in rows]) for key in CURVE_FIELDS}
+            save_atomically(self.model, self.run.best_policy)
+            self.run.write_json(self.run.best_record, self.best)
 
 
 def save_atomically(model, path: Path) -> None:
     """SB3 zip written to a temporary name, then renamed: a kill never leaves half a checkpoint."""
-    tmp = path.with_name(path.name + ".tmp")
-    model.save(tmp)  # SB3 keeps a given suffix
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        model.save(tmp)  # SB3 keeps a given suffix
 
 
 class Checkpoints(BaseCallback):
-    """Every `every` env steps, `run/checkpoints/ppo_<steps>_steps.zip`, written atomically."""
+    """Every `every` env steps, a checkpoint of the run (RunDir.checkpoint), written atomically."""
 
-    def __init__(self, directory: Path, every: int):
+    def __init__(self, run: RunDir, every: int):
         super().__init__()
-        self.directory = directory
+        self.run = run
         self.every = every
         self._next = every
 
     def _on_training_start(self) -> None:
-        self.directory.mkdir(parents=True, exist_ok=True)
+        self.run.checkpoints.mkdir(parents=True, exist_ok=True)
         self._next = (self.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
-            save_atomically(self.model, self.directory / f"ppo_{self.num_timesteps}_steps.zip")
+            save_atomically(self.model, self.run.checkpoint(self.num_timesteps))
             self._next += self.every
         return True

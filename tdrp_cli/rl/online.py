@@ -21,20 +21,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.data.reader import episode_offsets, load_dataset
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer
+from tdrp_cli.encoder.objectives import DEFAULT_STEP, method
 from tdrp_cli.errors import DatasetError, OptionError
-from tdrp_cli.goals import fit_centres, goal_distance
-from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel
+from tdrp_cli.goals import cluster_goals
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.presets import START_SHAPING, start_scaled_lambda
 from tdrp_cli.reward.wrapper import ShapedReward
+from tdrp_cli.rl.run_dir import RunDir
 
 
 @dataclass(frozen=True)
 class OnlineOptions:
-    step: int = 25  # the encoder's step when it starts fresh
+    step: int = DEFAULT_STEP  # the encoder's step when it starts fresh
     update_every: int = 4  # PPO rollouts between encoder updates
     epochs: int = 1  # passes over the recent episodes per update
     buffer: int = 400  # recent episodes kept
@@ -117,7 +119,7 @@ class OnlineTDRP(BaseCallback):
         if self.rollouts % self.options.update_every or not self.episodes:
             return
         data = self._packed()
-        if self.options.method == "qrl" and not data.success.any():
+        if method(self.options.method).needs_success and not data.success.any():
             return  # qrl's goal is the successful final states: nothing to measure against yet
         self._update_encoder(data)
         if self.goals:
@@ -134,7 +136,7 @@ class OnlineTDRP(BaseCallback):
             states = [self.logged.states, *states]
             sizes = np.concatenate([self.logged.sizes, sizes])
             success = np.concatenate([self.logged.success, success])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        starts = episode_offsets(sizes)
         return EpisodeStates(np.concatenate(states), starts, sizes, np.arange(len(sizes)), success)
 
     def _update_encoder(self, data: EpisodeStates) -> None:
@@ -158,33 +160,26 @@ class OnlineTDRP(BaseCallback):
 
     def _reward_model(self) -> RewardModel:
         encoder = copy.deepcopy(self.trainer.encoder).eval()  # PPO's rollouts use a frozen copy
-        states = np.stack(list(self.goals))
-        centres = fit_centres(encoder.encode(states), self.options.clusters, self.seed)
+        starts = np.stack([e[0] for e in self.episodes])
+        env_spec = self.initial.env_spec if self.initial else ""
+        goals = cluster_goals(
+            encoder, np.stack(list(self.goals)), starts, "final", self.options.clusters, self.seed, env_spec
+        )
         lam = self.options.lam
         if lam is None:
             # keep the shaping's scale as the encoder's distances drift: lambda * d(s_0) stays at its
-            # initial value (the initial model's, else 0.5)
-            starts = np.stack([e[0] for e in self.episodes])
-            scale = max(float(np.mean(goal_distance(encoder.encode(starts), centres))), 1e-6)
+            # initial value (the initial model's, else the maze preset's)
             if self.initial is not None and self._reference is None:
                 self._reference = self.initial.lam * float(np.mean(self.initial.distance(starts)))
-            lam = (self._reference if self._reference is not None else MAZE_START_SHAPING) / scale
+            target = self._reference if self._reference is not None else START_SHAPING
+            lam = start_scaled_lambda(goals.start_distance, target)
         form = self.initial.form if self.initial is not None else self.options.form
-        gamma = self.initial.gamma if self.initial is not None else 0.99
-        return RewardModel(
-            encoder,
-            torch.from_numpy(centres),
-            float(lam),
-            form,
-            gamma,
-            "goal",
-            self.initial.env_spec if self.initial else "",
-            "online",
-            torch.from_numpy(states),
-            self.trainer.config.step,
-        )
+        gamma = self.initial.gamma if self.initial is not None else float(self.model.gamma)
+        model = RewardModel.from_goals(encoder, goals, lam, None, form, gamma, env_spec, self.trainer.config.step)
+        model.preset = "online"
+        return model
 
     def _on_training_end(self) -> None:
         """Keep the reward model the run ended with: `tdrp train --reward-model` can reuse it."""
         if self.env.model is not None and self.env.model is not self.initial:
-            self.env.model.save(Path(self.model.logger.dir) / "reward-online.pt")
+            self.env.model.save(RunDir(Path(self.model.logger.dir)).online_reward)

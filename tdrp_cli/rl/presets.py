@@ -1,27 +1,33 @@
 """PPO hyper-parameters per env family: the paper's Table 3 for robosuite, a measured one for the
-maze. Every value can be overridden from the command line."""
+maze. Every value is a `tdrp train` option: the flag and help of each live on its field here, and
+the command builds its options from them (nothing restated by hand)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from tdrp_cli.envs.spec import EnvSpec
 from tdrp_cli.errors import OptionError
 
 
+def setting(default, flag: str, help: str):
+    """A preset field that is also a command-line option."""
+    return field(default=default, metadata={"flag": flag, "help": help})
+
+
 @dataclass(frozen=True)
 class PPOPreset:
-    net_arch: tuple[int, ...] = (256, 128, 64)
-    n_steps: int = 32  # per env
-    learning_rate: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    ent_coef: float = 0.0
-    vf_coef: float = 2.0
-    batch_size: int = 512
-    n_epochs: int = 8
-    clip_range: float = 0.2
-    num_envs: int = 8
+    num_envs: int = setting(8, "--num-envs", "Parallel envs (SubprocVecEnv).")
+    n_steps: int = setting(32, "--n-steps", "Rollout steps per env.")
+    learning_rate: float = setting(1e-4, "--lr", "Learning rate.")
+    gamma: float = setting(0.99, "--gamma", "Discount.")
+    gae_lambda: float = setting(0.95, "--gae-lambda", "GAE lambda.")
+    ent_coef: float = setting(0.0, "--ent-coef", "Entropy coefficient.")
+    vf_coef: float = setting(2.0, "--vf-coef", "Value-loss coefficient.")
+    batch_size: int = setting(512, "--batch-size", "Minibatch size.")
+    n_epochs: int = setting(8, "--n-epochs", "Epochs per update.")
+    clip_range: float = setting(0.2, "--clip-range", "PPO clip range.")
+    net_arch: tuple[int, ...] = setting((256, 128, 64), "--net-arch", "Policy and value MLP sizes, e.g. 256,128,64.")
 
     def with_overrides(self, **values) -> PPOPreset:
         given = {k: v for k, v in values.items() if v is not None}
@@ -62,6 +68,12 @@ class PPOPreset:
 
     def to_dict(self) -> dict:
         return {**asdict(self), "net_arch": list(self.net_arch)}
+
+
+def settings(preset_class: type = PPOPreset) -> list[tuple[str, str, type, str]]:
+    """(field name, flag, type, help) of every command-line setting of a preset class."""
+    hints = {"int": int, "float": float, "tuple[int, ...]": tuple}
+    return [(f.name, f.metadata["flag"], hints[f.type], f.metadata["help"]) for f in fields(preset_class)]
 
 
 PAPER = PPOPreset()  # Table 3 (robosuite)

@@ -1,18 +1,18 @@
-"""`tdrp train`: PPO (stable-baselines3) on an env spec, with or without a TDRP reward model.
+"""`tdrp train`: PPO (stable-baselines3) on an env spec, with or without a shaped reward.
 
-A run directory holds everything about the run: the resolved config, the command, the versions,
-periodic checkpoints, the final policy (`policy.zip`, plain `PPO.load` reads it), SB3's
-`progress.csv` and TensorBoard logs, and `curve.csv` (success rate, raw and shaped return).
-`resume` continues from the newest checkpoint.
+A run directory (rl/run_dir.py) holds everything about the run: the resolved config, the command,
+the versions, periodic checkpoints, the final policy (plain `PPO.load` reads it), SB3's progress
+log and TensorBoard logs, and tdrp's learning curve. `resume` continues from the newest
+checkpoint. `train` is four steps: validate (every input checked before any file is written),
+build (env, reward, learner, callbacks), learn, summarise.
 """
 
 from __future__ import annotations
 
-import json
 import platform
-import re
 import shlex
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -20,23 +20,14 @@ from functools import partial
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from tdrp_cli.artifacts import check_parent
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError, PolicyError
-from tdrp_cli.outputs import check_parent
+from tdrp_cli.reward.interface import Reward, check_discount
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.callbacks import (
-    BEST_POLICY,
-    BestPolicy,
-    Checkpoints,
-    EpisodeStats,
-    TrainProgress,
-    save_atomically,
-)
+from tdrp_cli.rl.callbacks import BestPolicy, Checkpoints, EpisodeStats, TrainProgress, save_atomically
 from tdrp_cli.rl.presets import PPOPreset
-
-CHECKPOINTS = "checkpoints"
-POLICY = "policy.zip"
-_CHECKPOINT = re.compile(r"ppo_(\d+)_steps\.zip$")
+from tdrp_cli.rl.run_dir import RunDir
 
 
 @dataclass(frozen=True)
@@ -131,38 +122,59 @@ def versions() -> dict[str, str]:
     return out
 
 
-def latest_checkpoint(run_dir: Path) -> Path | None:
-    found = [
-        (int(m.group(1)), p)
-        for p in (run_dir / CHECKPOINTS).glob("ppo_*_steps.zip")
-        if (m := _CHECKPOINT.search(p.name))
-    ]
-    return max(found)[1] if found else None
+@dataclass
+class _Inputs:
+    """What validation established: the reward, the online data, the env's obs dim."""
+
+    reward: Reward | None
+    logged: object | None
+    obs_dim: int
 
 
-def _prepare_run_dir(config: TrainConfig) -> None:
-    run = config.run_dir
+def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
+    """Every input checked before any file is written: the spec, the reward model and its fit to
+    the env and the learner, the online data, the run directory."""
+    if reward is None and config.reward_model is not None:
+        reward = RewardModel.load(config.reward_model)
+    probe = make_env(config.env)  # a bad spec fails here
+    obs_dim = probe.observation_space.shape[0]
+    probe.close()
+    where = config.reward_model or "the reward"
+    if reward is not None:
+        if reward.obs_dim != obs_dim:
+            raise OptionError(
+                f"{where}: the reward model takes {reward.obs_dim}-d observations (made on "
+                f"{reward.env_spec}), {config.env} gives {obs_dim}-d ones"
+            )
+        check_discount(reward, config.ppo.gamma, str(where))
+    logged = None
+    if config.online:
+        from tdrp_cli.rl.online import OnlineOptions, logged_episodes
+
+        logged = logged_episodes(OnlineOptions.from_dict(config.online_options).data, obs_dim)
+    run = RunDir(config.run_dir)
     if config.resume:
-        if not (run / "config.json").is_file():
-            raise OptionError(f"{run}: holds no run to resume (no config.json)")
-        return
-    if run.exists() and any(run.iterdir()):
-        raise OptionError(f"{run}: already holds files; pass --resume to continue that run, or use a new directory")
-    check_parent(run)
-    run.mkdir(exist_ok=True)
+        if not run.is_run():
+            raise OptionError(f"{run.path}: holds no run to resume (no {run.config.name})")
+    elif run.path.exists() and any(run.path.iterdir()):
+        raise OptionError(f"{run.path}: already holds files; pass --resume to continue that run, or a new directory")
+    else:
+        check_parent(run.path)
+    return _Inputs(reward, logged, obs_dim)
 
 
-def _write_records(config: TrainConfig, reward_header: dict | None) -> None:
-    run = config.run_dir
+def _write_records(config: TrainConfig, run: RunDir, reward: Reward | None) -> None:
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     # what PPO was given, after the preset's caps (batch_size <= n_steps * num_envs)
     used = {k: v for k, v in config.ppo.ppo_kwargs().items() if k != "policy_kwargs"}
-    resolved = {**config.to_dict(), "ppo_used": used, "reward": reward_header, "started": stamp}
-    name = "config.json" if not config.resume else f"config.resume-{stamp.replace(':', '')}.json"
-    (run / name).write_text(json.dumps(resolved, indent=2) + "\n")
-    with open(run / "command.txt", "a") as stream:
+    header = None if reward is None else {"path": str(config.reward_model) if config.reward_model else None}
+    if reward is not None:
+        header.update(reward.describe())
+    resolved = {**config.to_dict(), "ppo_used": used, "reward": header, "started": stamp}
+    run.write_json(run.resume_config(stamp) if config.resume else run.config, resolved)
+    with open(run.command, "a") as stream:
         stream.write(shlex.join(["tdrp", *sys.argv[1:]]) + "\n")
-    (run / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
+    run.write_json(run.versions, versions())
 
 
 def _vec_env(config: TrainConfig):
@@ -173,15 +185,15 @@ def _vec_env(config: TrainConfig):
     return make_vec_env(partial(make_env, config.env), n_envs=config.ppo.num_envs, seed=config.seed, vec_env_cls=cls)
 
 
-def _model(config: TrainConfig, env):
+def _model(config: TrainConfig, run: RunDir, env):
     from stable_baselines3 import PPO
 
-    from tdrp_cli.rl.policy_io import load_ppo
+    from tdrp_cli.policy_file import load_ppo
 
     if config.resume:
-        checkpoint = latest_checkpoint(config.run_dir)
+        checkpoint = run.latest_checkpoint()
         if checkpoint is None:
-            raise OptionError(f"{config.run_dir}: no checkpoint to resume from")
+            raise OptionError(f"{run.path}: no checkpoint to resume from")
         model = load_ppo(checkpoint, env)
         model.set_env(env)
         return model
@@ -197,102 +209,110 @@ def _model(config: TrainConfig, env):
     return model
 
 
-def train(
-    config: TrainConfig,
-    on_progress: Callable[[TrainProgress], None] | None = None,
-    on_start: Callable[[], None] | None = None,
-    reward: RewardModel | None = None,
-) -> TrainSummary:
-    """Run PPO as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
+@dataclass
+class _Session:
+    """A built run: its directory, the shaped env, the learner and the callbacks that watch it."""
 
-    `reward` passes a reward model object instead of `config.reward_model` (benchmarks use it for
-    distances that are not encoders, such as a maze's true shortest path).
-    """
-    import time
+    run: RunDir
+    env: object
+    model: object
+    stats: EpisodeStats
+    keeper: BestPolicy
+    callbacks: list
 
-    from stable_baselines3.common.callbacks import CallbackList
+
+def _build(
+    config: TrainConfig, inputs: _Inputs, on_progress: Callable[[TrainProgress], None] | None
+) -> tuple[_Session, int]:
+    """The shaped env and the learner (a bad --init-policy fails here, before any file is written),
+    then the run directory's records and the callbacks; and the steps left."""
     from stable_baselines3.common.logger import configure
 
     from tdrp_cli.reward.wrapper import ShapedReward
 
-    if reward is None and config.reward_model is not None:
-        reward = RewardModel.load(config.reward_model)
-    probe = make_env(config.env)  # a bad spec or a mismatched reward model fails before any file is written
-    obs_dim = probe.observation_space.shape[0]
-    probe.close()
-    if reward is not None and reward.obs_dim != obs_dim:
-        raise OptionError(
-            f"{config.reward_model}: the reward model takes {reward.obs_dim}-d observations (made on "
-            f"{reward.env_spec}), {config.env} gives {obs_dim}-d ones"
-        )
-    logged = None
-    if config.online:
-        from tdrp_cli.rl.online import OnlineOptions, logged_episodes
-
-        logged = logged_episodes(OnlineOptions.from_dict(config.online_options).data, obs_dim)
-    _prepare_run_dir(config)
-    reward_header = (
-        None
-        if reward is None
-        else {
-            "path": str(config.reward_model) if config.reward_model else None,
-            "lambda": reward.lam,
-            "form": reward.form,
-            "mode": reward.mode,
-            "gamma": reward.gamma,
-            "env_spec": reward.env_spec,
-        }
-    )
-    _write_records(config, reward_header)
-    env = ShapedReward(_vec_env(config), reward)
-    model = _model(config, env)
+    run = RunDir(config.run_dir)
+    env = ShapedReward(_vec_env(config), inputs.reward)
+    try:
+        model = _model(config, run, env)
+    except BaseException:
+        env.close()
+        raise
+    run.path.mkdir(exist_ok=True)
+    _write_records(config, run, inputs.reward)
     done_steps = model.num_timesteps if config.resume else 0
-    remaining = max(config.timesteps - done_steps, 0)
-    if config.resume and (config.run_dir / "progress.csv").exists():  # SB3 rewrites it; keep the old rows
-        (config.run_dir / "progress.csv").rename(config.run_dir / f"progress.before-{done_steps}.csv")
-    model.set_logger(configure(str(config.run_dir), ["csv", "tensorboard"]))
-    stats = EpisodeStats(config.run_dir / "curve.csv", config.timesteps, on_progress)
-    keeper = BestPolicy(stats, config.run_dir)
-    callbacks = [stats, keeper, Checkpoints(config.run_dir / CHECKPOINTS, config.checkpoint_every)]
+    if config.resume and run.progress.exists():  # SB3 rewrites it; keep the old rows
+        run.progress.rename(run.progress_before(done_steps))
+    model.set_logger(configure(str(run.path), ["csv", "tensorboard"]))
+    stats = EpisodeStats(run.curve, config.timesteps, on_progress)
+    keeper = BestPolicy(stats, run)
+    callbacks = [stats, keeper, Checkpoints(run, config.checkpoint_every)]
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
-        callbacks.append(OnlineTDRP(env, reward, config.online_options, seed=config.seed, logged=logged))
-    if on_start is not None:
-        on_start()
-    started, interrupted = time.perf_counter(), False
+        callbacks.append(OnlineTDRP(env, inputs.reward, config.online_options, seed=config.seed, logged=inputs.logged))
+    return _Session(run, env, model, stats, keeper, callbacks), max(config.timesteps - done_steps, 0)
+
+
+def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[bool, float]:
+    """PPO for `remaining` steps; a SIGINT saves a checkpoint. (interrupted, seconds)"""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    model, started, interrupted = session.model, time.perf_counter(), False
     try:
         model.learn(
             total_timesteps=remaining,
-            callback=CallbackList(callbacks),
+            callback=CallbackList(session.callbacks),
             reset_num_timesteps=not config.resume,
             progress_bar=False,
         )
     except KeyboardInterrupt:
         interrupted = True
-        save_atomically(model, config.run_dir / CHECKPOINTS / f"ppo_{model.num_timesteps}_steps.zip")
+        save_atomically(model, session.run.checkpoint(model.num_timesteps))
     finally:
-        env.close()
-    seconds = time.perf_counter() - started
-    policy = config.run_dir / POLICY
+        session.env.close()
+    return interrupted, time.perf_counter() - started
+
+
+def _summarise(session: _Session, interrupted: bool, seconds: float) -> TrainSummary:
+    """The final policy (unless interrupted) and summary.json."""
+    run, model = session.run, session.model
     if not interrupted:
-        save_atomically(model, policy)
-    summary = stats.summary()
-    best = keeper.best
+        save_atomically(model, run.policy)
+    summary = session.stats.summary()
+    best = session.keeper.best
     result = TrainSummary(
-        config.run_dir,
-        policy,
+        run.path,
+        run.policy,
         int(model.num_timesteps),
-        stats.episodes,
+        session.stats.episodes,
         summary["success_rate"],
         summary["raw_return"],
         summary["shaped_return"],
         seconds,
         interrupted,
-        config.run_dir / BEST_POLICY if best["timesteps"] is not None else None,
+        run.best_policy if best["timesteps"] is not None else None,
         best["success_rate"],
         best["timesteps"],
     )
     paths = {key: str(value) for key, value in result.__dict__.items() if isinstance(value, Path)}
-    (config.run_dir / "summary.json").write_text(json.dumps({**result.__dict__, **paths}, indent=2) + "\n")
+    run.write_json(run.summary, {**result.__dict__, **paths})
     return result
+
+
+def train(
+    config: TrainConfig,
+    on_progress: Callable[[TrainProgress], None] | None = None,
+    on_start: Callable[[], None] | None = None,
+    reward: Reward | None = None,
+) -> TrainSummary:
+    """Run PPO as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
+
+    `reward` passes a `Reward` object instead of `config.reward_model` (benchmarks use it for
+    distances that are not encoders, such as a maze's true shortest path).
+    """
+    inputs = _validate(config, reward)
+    session, remaining = _build(config, inputs, on_progress)
+    if on_start is not None:
+        on_start()
+    interrupted, seconds = _learn(config, session, remaining)
+    return _summarise(session, interrupted, seconds)

@@ -1,7 +1,5 @@
-"""How well a distance counts transitions (the paper's Table 1, as numbers).
-
-- pairs: Spearman of ||phi(s_i) - phi(s_j)|| against |i - j|, pairs sampled within episodes;
-- to-final: Spearman of ||phi(s_t) - phi(s_T)|| against T - t;
+"""How well a distance counts transitions (the paper's Table 1, as numbers): the within-episode
+figures of `tdrp_cli.encoder.quality` and,
 - on a maze, against ground truth over states spread across the free space (at rest): Spearman
   of the distance against the true shortest-path distance, and the descent figure (the fraction
   of points from which steepest descent on the distance reaches within half a cell of the goal).
@@ -18,57 +16,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-from scipy.stats import spearmanr
 
 from tdrp_cli.data.reader import Dataset
-from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.encoder.model import Encoder
+from tdrp_cli.encoder.quality import (
+    ENCODER_KEY,
+    RAW_KEY,
+    raw_view,
+    spearman,
+    with_legacy_keys,
+    within_episode_figures,
+)
 from tdrp_cli.envs.maze import MazeLayout
-from tdrp_cli.envs.maze_truth import FreeSpaceGrid, maze_observations, velocity_columns
 from tdrp_cli.envs.spec import EnvSpec
 from tdrp_cli.errors import DatasetError, EnvSpecError
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid, maze_observations, velocity_columns
 from tdrp_cli.goals import fit_centres, goal_distance, goal_states
-
-
-def raw_view(encoder: Encoder) -> Encoder:
-    """The identity encoder with `encoder`'s normaliser: raw observations, same scaling."""
-    raw = Encoder(EncoderConfig(encoder.config.obs_dim, kind="identity"))
-    with torch.no_grad():
-        raw.obs_mean.copy_(encoder.obs_mean)
-        raw.obs_std.copy_(encoder.obs_std)
-    return raw
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
-        return float("nan")
-    return float(spearmanr(a, b).statistic)
-
-
-def episode_embeddings(encoder: Encoder, data: Dataset) -> list[np.ndarray]:
-    """phi(s_0..s_T) of every episode."""
-    states = [data.episode_states(e) for e in range(data.num_episodes)]
-    flat = encoder.encode(np.concatenate(states))
-    bounds = np.cumsum([0] + [len(s) for s in states])
-    return [flat[bounds[i] : bounds[i + 1]] for i in range(len(states))]
-
-
-def pair_spearman(episodes: list[np.ndarray], rng: np.random.Generator, pairs: int = 256) -> float:
-    dists, gaps = [], []
-    for z in episodes:
-        if len(z) < 2:
-            continue
-        i, j = rng.integers(len(z), size=(2, pairs))
-        keep = i != j
-        dists.append(np.linalg.norm(z[i[keep]] - z[j[keep]], axis=1))
-        gaps.append(np.abs(i[keep] - j[keep]))
-    return spearman(np.concatenate(dists), np.concatenate(gaps)) if dists else float("nan")
-
-
-def final_spearman(episodes: list[np.ndarray]) -> float:
-    dists = [np.linalg.norm(z[:-1] - z[-1], axis=1) for z in episodes if len(z) > 1]
-    togo = [np.arange(len(z) - 1, 0, -1) for z in episodes if len(z) > 1]
-    return spearman(np.concatenate(dists), np.concatenate(togo)) if dists else float("nan")
 
 
 @dataclass(frozen=True)
@@ -142,11 +105,9 @@ def evaluate(
     report: dict[str, float] = {"episodes": data.num_episodes, "steps": data.num_steps}
     layout = maze_layout_for(maze) if maze is not None else None
     grid = FreeSpaceGrid(layout) if layout is not None else None
-    for name, model in (("tdrp", encoder), ("raw", raw_view(encoder))):
+    for name, model in ((ENCODER_KEY, encoder), (RAW_KEY, raw_view(encoder))):
         rng = np.random.default_rng(seed)
-        episodes = episode_embeddings(model, data)
-        report[f"{name}_pairs_spearman"] = pair_spearman(episodes, rng)
-        report[f"{name}_final_spearman"] = final_spearman(episodes)
+        report.update({f"{name}_{key}": value for key, value in within_episode_figures(model, data, rng).items()})
         if grid is not None:
             truth = maze_truth(model, goal_centres(model, data, clusters, seed), grid, data, rng)
             report[f"{name}_truth_spearman_still"] = truth.spearman_still
@@ -157,4 +118,4 @@ def evaluate(
     if grid is not None:
         report["xy_descent"] = grid.descent_fraction(np.linalg.norm(grid.xy - grid.goal_xy, axis=1))
         report["true_descent"] = grid.descent_fraction(grid.geodesic)
-    return report
+    return with_legacy_keys(report)

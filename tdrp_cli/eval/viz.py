@@ -10,11 +10,11 @@ from sklearn.decomposition import PCA
 from sklearn.manifold import TSNE
 
 from tdrp_cli.data.reader import Dataset
-from tdrp_cli.encoder.metrics import goal_centres, maze_layout_for, maze_truth, raw_view
 from tdrp_cli.encoder.model import Encoder
-from tdrp_cli.envs.maze_truth import FreeSpaceGrid
 from tdrp_cli.envs.spec import EnvSpec
-from tdrp_cli.plots import Landscape, Scatter, plot_embeddings, plot_landscapes
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid
+from tdrp_cli.eval.metrics import goal_centres, maze_layout_for, maze_truth, raw_view
+from tdrp_cli.eval.plots import Landscape, Scatter, plot_embeddings, plot_landscapes
 
 Labelled = tuple[str, Encoder]
 

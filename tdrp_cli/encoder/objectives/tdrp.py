@@ -1,4 +1,4 @@
-"""The paper's Eq. 2, computed in a banded form.
+"""`--method tdrp`: the paper's Eq. 2, computed in a banded form.
 
 Per anchor s_t of an episode s_0..s_T: the sum over positives s_{t+1..t+step} of
 ||phi(s_t) - phi(s+)||, plus the sum over negatives s_{t+step+1..t+2*step} of
@@ -11,10 +11,18 @@ once and the 2*step offsets of every anchor are read off it as a band.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+from tdrp_cli.encoder.episodes import EpisodeStates
+
+if TYPE_CHECKING:
+    from tdrp_cli.encoder.fit import FitConfig
+    from tdrp_cli.encoder.model import Encoder
 
 MARGIN = 1.0
 
@@ -88,3 +96,65 @@ def plan_windows(
         empty = np.zeros(0, np.int64)
         return WindowPlan(empty, empty, empty)
     return WindowPlan(*(np.concatenate(x).astype(np.int64) for x in (starts, firsts, ends)))
+
+
+def window_loss(
+    encoder: torch.nn.Module, states: torch.Tensor, plan: WindowPlan, anchors: int, step: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Encode each window of `plan` once and return (sum of Eq. 2 over its anchors, anchors)."""
+    width = anchors + 2 * step
+    index, valid = plan.index(width)
+    z = encoder(states[torch.from_numpy(index)].reshape(-1, states.shape[1])).reshape(len(plan), width, -1)
+    return banded_loss(z, torch.from_numpy(valid), anchors, step)
+
+
+def mean_loss(
+    encoder: torch.nn.Module, episodes: EpisodeStates, step: int, anchors: int, windows_per_batch: int = 16
+) -> torch.Tensor:
+    """Eq. 2 averaged over every anchor of `episodes`, in the banded form (differentiable)."""
+    plan = plan_windows(episodes.starts, episodes.sizes, anchors)
+    states = torch.from_numpy(episodes.states)
+    total, count = torch.zeros(()), torch.zeros((), dtype=torch.long)
+    for first in range(0, len(plan), windows_per_batch):
+        batch = plan.take(np.arange(first, min(first + windows_per_batch, len(plan))))
+        loss_sum, counted = window_loss(encoder, states, batch, anchors, step)
+        total, count = total + loss_sum, count + counted
+    return total / count.clamp(min=1)
+
+
+class TdrpObjective:
+    """The paper's Eq. 2: an epoch makes every state an anchor once, in windows of its episode."""
+
+    def __init__(self, config: FitConfig, train: EpisodeStates, all_max: Callable[[int], int]):
+        self.config, self.all_max = config, all_max
+        self.set_data(train)
+
+    def set_data(self, train: EpisodeStates) -> None:
+        self.train = train
+        self.anchors = self.config.anchors_per_window(self.all_max(int(train.sizes.max())))
+        self.windows_per_batch = max(1, self.config.batch // self.anchors)
+        self.states = torch.from_numpy(train.states)
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        return []
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        plan = plan_windows(self.train.starts, self.train.sizes, self.anchors, rng)
+        plan = plan.take(rng.permutation(len(plan))[: same_length(len(plan))])
+        for first in range(0, len(plan), self.windows_per_batch):
+            batch = plan.take(np.arange(first, min(first + self.windows_per_batch, len(plan))))
+            loss_sum, anchors = window_loss(model, self.states, batch, self.anchors, self.config.step)
+            if int(anchors):
+                yield loss_sum, int(anchors)
+
+    @torch.no_grad()
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
+        return float(mean_loss(encoder, val, self.config.step, self.anchors, self.windows_per_batch))
+
+
+def build(
+    config: FitConfig, train: EpisodeStates, encoder: Encoder, world: int, all_max: Callable[[int], int]
+) -> TdrpObjective:
+    return TdrpObjective(config, train, all_max)

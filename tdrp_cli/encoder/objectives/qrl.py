@@ -28,7 +28,8 @@ it unchanged: r' = R - lambda * min_k ||phi(s) - c_k||.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -37,6 +38,10 @@ import torch.nn.functional as F
 
 from tdrp_cli.encoder.episodes import EpisodeStates
 from tdrp_cli.errors import DatasetError
+
+if TYPE_CHECKING:
+    from tdrp_cli.encoder.fit import FitConfig
+    from tdrp_cli.encoder.model import Encoder
 
 SLACK = 0.01  # mean squared violation each constraint may keep (QRL's epsilon)
 DUAL_LR = 1e-2
@@ -142,3 +147,32 @@ class QrlObjective:
     def multipliers(self) -> dict[str, float]:
         values = F.softplus(self.raw_multipliers).detach().tolist()
         return dict(zip(CONSTRAINTS, values, strict=True))
+
+
+class QrlEpochs:
+    """`QrlObjective` cut into epochs: as many steps as it takes to draw every anchor once."""
+
+    def __init__(self, config: FitConfig, train: EpisodeStates, world: int):
+        self.objective = QrlObjective(config.step, config.batch, train, world)
+
+    def set_data(self, train: EpisodeStates) -> None:
+        self.objective.set_data(train)
+
+    def parameters(self) -> list[torch.nn.Parameter]:
+        return []  # the multipliers have their own (ascent) optimiser
+
+    def epoch(
+        self, model: torch.nn.Module, rng: np.random.Generator, same_length: Callable[[int], int]
+    ) -> Iterator[tuple[torch.Tensor, int]]:
+        updates = same_length(self.objective.updates_per_epoch())
+        for loss in self.objective.losses(model, rng, updates):
+            yield loss, 1
+
+    def validation(self, encoder: torch.nn.Module, val: EpisodeStates) -> float:
+        return self.objective.validation(encoder, val)
+
+
+def build(
+    config: FitConfig, train: EpisodeStates, encoder: Encoder, world: int, all_max: Callable[[int], int]
+) -> QrlEpochs:
+    return QrlEpochs(config, train, world)

@@ -14,6 +14,7 @@ lives only here; the saved encoder is phi alone, in the paper's file format.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -22,6 +23,10 @@ from torch import nn
 
 from tdrp_cli.encoder.episodes import EpisodeStates, uniform_batches
 from tdrp_cli.errors import DatasetError
+
+if TYPE_CHECKING:
+    from tdrp_cli.encoder.fit import FitConfig
+    from tdrp_cli.encoder.model import Encoder
 
 NOISE_SCALE = 3.0  # views differ by about this many transitions, per dimension
 VALIDATION_BATCHES = 4
@@ -67,3 +72,9 @@ class ContrastiveObjective:
             index = torch.from_numpy(rng.integers(len(states), size=self.batch))
             total += float(self.loss_sum(encoder, states[index], rng)) / self.batch
         return total / VALIDATION_BATCHES
+
+
+def build(
+    config: FitConfig, train: EpisodeStates, encoder: Encoder, world: int, all_max: Callable[[int], int]
+) -> ContrastiveObjective:
+    return ContrastiveObjective(encoder.config.out_dim, config.batch, train)

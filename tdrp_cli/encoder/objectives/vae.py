@@ -9,6 +9,7 @@ a compressed reconstruction alone gives a distance that counts transitions.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -16,6 +17,9 @@ from torch import nn
 
 from tdrp_cli.encoder.episodes import EpisodeStates, uniform_batches
 from tdrp_cli.encoder.model import ACTIVATIONS, Encoder
+
+if TYPE_CHECKING:
+    from tdrp_cli.encoder.fit import FitConfig
 
 BETA = 1.0  # weight of the KL term: the plain VAE (Kingma & Welling), not a beta-VAE variant
 
@@ -25,7 +29,7 @@ def decoder_mlp(dim: int, hidden: tuple[int, ...], obs_dim: int, activation: str
     layers: list[nn.Module] = []
     width = dim
     for size in reversed(hidden):
-        layers += [nn.Linear(width, size), ACTIVATIONS[activation]()]
+        layers += [nn.Linear(width, size), ACTIVATIONS[activation].torch()]
         width = size
     layers.append(nn.Linear(width, obs_dim))
     return nn.Sequential(*layers)
@@ -77,3 +81,9 @@ class VaeObjective:
     def validation(self, encoder: Encoder, val) -> float:
         parts = self.parts(encoder, val.states)
         return parts["reconstruction"] + BETA * parts["kl"]
+
+
+def build(
+    config: FitConfig, train: EpisodeStates, encoder: Encoder, world: int, all_max: Callable[[int], int]
+) -> VaeObjective:
+    return VaeObjective(encoder, config.batch, train)

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrp_cli.collect import episode_seed, rollout
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
-from tdrp_cli.policies import PPOPolicy
+from tdrp_cli.rollout import PPOPolicy, episode_seed, rollout
 
 
 @dataclass(frozen=True)

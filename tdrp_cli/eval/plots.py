@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdrp_cli.envs.maze_truth import FreeSpaceGrid  # noqa: E402
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid  # noqa: E402
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,58 @@
+"""What `train` shapes with: any reward built on a distance to the goal.
+
+Two implementations: `RewardModel` (an encoder and its goal centres, from a file) and the maze's
+true shortest-path distance (`tdrp_cli.eval.true_distance`, a ceiling for benchmarks). The
+shaping formula itself is `shaped_rewards`, here once for both.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from tdrp_cli.errors import OptionError
+
+FORMS = ("paper", "potential")
+
+
+def shaped_rewards(
+    form: str, lam: float, gamma: float, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray
+) -> np.ndarray:
+    """`paper`: r - lambda * d(s'); `potential`: r + gamma * Phi(s') - Phi(s), Phi = -lambda * d
+    (Ng et al. 1999: leaves the optimal policy unchanged only for the learner's own gamma)."""
+    if form == "paper":
+        return rewards - lam * distance_after
+    return rewards - lam * (gamma * distance_after - distance_before)
+
+
+@runtime_checkable
+class Reward(Protocol):
+    """A batched shaped reward: distances of states, then the formula on raw rewards."""
+
+    obs_dim: int
+    env_spec: str
+    form: str  # paper | potential
+    gamma: float  # the discount the potential form assumes
+
+    def distance(self, obs: np.ndarray) -> np.ndarray:
+        """(N,) distance to the goal of a (N, obs_dim) batch."""
+        ...
+
+    def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
+        """Shaped rewards from the raw ones and the distances of s (before) and s' (after)."""
+        ...
+
+    def describe(self) -> dict:
+        """What a run's config.json records about this reward."""
+        ...
+
+
+def check_discount(reward: Reward, learner_gamma: float, where: str) -> None:
+    """Potential-based shaping keeps the optimal policy only with the learner's discount: refuse a
+    mismatch instead of losing the guarantee silently."""
+    if reward.form == "potential" and abs(reward.gamma - learner_gamma) > 1e-12:
+        raise OptionError(
+            f"{where}: potential shaping made for gamma {reward.gamma:g}, the learner's gamma is {learner_gamma:g}; "
+            f"remake it with `tdrp shape --gamma {learner_gamma:g}` or train with --gamma {reward.gamma:g}"
+        )

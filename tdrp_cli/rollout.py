@@ -1,0 +1,111 @@
+"""The loop that runs a policy in an env, one episode at a time, and the policies it can run:
+random actions, a scripted expert, or a trained SB3 policy. `collect` records what it returns and
+`evaluate` scores it, so both see the same episodes for the same seeds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from tdrp_cli.data.writer import EpisodeRecord
+from tdrp_cli.errors import PolicyError
+
+
+class Policy(Protocol):
+    """A policy that `collect` steps: reseeded at each episode start, one action per obs."""
+
+    name: str
+
+    def reset(self, seed: int) -> None: ...
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+class RandomPolicy:
+    """Uniform samples from the action space, seeded per episode."""
+
+    name = "random"
+
+    def __init__(self, env):
+        self.space = env.action_space
+
+    def reset(self, seed: int) -> None:
+        self.space.seed(seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.space.sample()
+
+
+class PPOPolicy:
+    """A stable-baselines3 PPO zip, acting deterministically (its mean action)."""
+
+    def __init__(self, path: Path, env):
+        from tdrp_cli.policy_file import load_ppo
+
+        self.model = load_ppo(path, env)
+        self.name = str(path)
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+
+def make_policy(kind: str, env) -> Policy:
+    """`random`, `expert`, or a path to an SB3 PPO zip."""
+    if kind == "random":
+        return RandomPolicy(env)
+    if kind == "expert":
+        from tdrp_cli.envs import make_expert
+
+        return make_expert(env)
+    if kind.endswith(".zip"):
+        return PPOPolicy(Path(kind), env)
+    raise PolicyError(f"unknown policy {kind!r}: expected random, expert or a PPO .zip file")
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of episode `episode`: independent streams per (seed, episode)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
+
+
+class StopFlag:
+    """Set by SIGINT; checked between steps so no write is ever cut in half."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+
+    def __call__(self, signum, frame) -> None:
+        self.stopped = True
+
+
+def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) -> EpisodeRecord | None:
+    """Run one episode to its end; None if stopped midway."""
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    rows: list[tuple] = []
+    while True:
+        if stop is not None and stop.stopped:
+            return None
+        action = policy.act(obs)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rows.append((obs, np.asarray(action, np.float32).reshape(-1), reward, terminated, truncated, info["success"]))
+        obs = next_obs
+        if terminated or truncated:
+            break
+    observations, actions, rewards, terms, truncs, succ = zip(*rows, strict=True)
+    return EpisodeRecord(
+        episode=episode,
+        seed=seed,
+        obs=np.stack(observations),
+        actions=np.stack(actions),
+        rewards=np.asarray(rewards, dtype=np.float32),
+        terminated=np.asarray(terms, dtype=bool),
+        truncated=np.asarray(truncs, dtype=bool),
+        success=np.asarray(succ, dtype=bool),
+        final_obs=np.asarray(obs, dtype=np.float32),
+    )
