@@ -31,7 +31,7 @@ from tdrp_cli.envs.maze import MazeLayout
 from tdrp_cli.envs.spec import EnvSpec
 from tdrp_cli.errors import DatasetError, EnvSpecError
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid, maze_observations, velocity_columns
-from tdrp_cli.goals import fit_centres, goal_distance, goal_states
+from tdrp_cli.goals import goal_distance, make_goals
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,9 @@ class MazeTruth:
 
 
 def goal_centres(encoder: Encoder, data: Dataset, clusters: int = 10, seed: int = 0) -> np.ndarray:
-    """k-means centres of the encoded final states of the successful episodes in `data`."""
-    return fit_centres(encoder.encode(goal_states(data, "final")), clusters, seed)
+    """k-means centres of the encoded final states of the successful episodes in `data`, as
+    `tdrp goals` makes them."""
+    return make_goals(encoder, data, "final", clusters, seed).centres
 
 
 def maze_layout_for(spec: EnvSpec) -> MazeLayout:

@@ -12,7 +12,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tdrp_cli.artifacts import atomic_output  # noqa: E402
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid  # noqa: E402
+
+
+def save_png(fig, path: Path, **options) -> None:
+    """A figure written as PNG under a temporary name, then renamed (artifacts.py's rule)."""
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=130, **options)
+    plt.close(fig)
 
 
 @dataclass(frozen=True)
@@ -91,8 +99,7 @@ def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path
     if suptitle:
         fig.suptitle(suptitle, fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 @dataclass(frozen=True)
@@ -121,8 +128,7 @@ def plot_embeddings(panels: Sequence[Scatter], path: Path, suptitle: str = "") -
         fig.colorbar(shown, ax=list(axes[0]), fraction=0.02, pad=0.01, label="timestep")
     if suptitle:
         fig.suptitle(suptitle, fontsize=11)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)
+    save_png(fig, path, bbox_inches="tight")
 
 
 def plot_curves(curves: Sequence[tuple[str, dict[str, np.ndarray]]], path: Path, title: str = "") -> None:
@@ -138,5 +144,4 @@ def plot_curves(curves: Sequence[tuple[str, dict[str, np.ndarray]]], path: Path,
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_png(fig, path)
