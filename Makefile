@@ -42,28 +42,31 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/bench_data.py
-	$(BIN)/python bench/bench_encoder.py
+	$(BIN)/python -m bench.bench_data
+	$(BIN)/python -m bench.bench_encoder
 
 # The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
 # PPO over 3 seeds for raw reward and each reward model on maze:medium with and without 16
 # distractor dims, and skill chaining through a waypoint; writes bench/RESULTS.md and its PNGs.
-# Hours on 2 cores; runs are cached in bench/out/paper, so an interrupted run resumes.
+# Hours on 2 cores; runs are cached in bench/out/paper ($TDRP_BENCH_CACHE/paper if that is set), so an
+# interrupted run resumes.
 bench-paper: $(STAMP)
-	$(BIN)/python bench/bench_paper.py
+	$(BIN)/python -m bench.bench_paper
 
 # Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
 # comparisons on maze:medium, maze:detour and the detour with 16 distractors (about an hour each
 # on 2 cores), and the PPO settings behind the maze preset (about an hour).
 bench-research: $(STAMP)
-	$(BIN)/python bench/bench_distance.py
-	$(BIN)/python bench/bench_shaping.py --maze medium
-	$(BIN)/python bench/bench_shaping.py --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
-	$(BIN)/python bench/bench_shaping.py --maze detour --distractors 16 --arms raw,tdrp,qrl,qrl-online,true --skip-overhead
-	$(BIN)/python bench/bench_presets.py
+	$(BIN)/python -m bench.bench_distance
+	$(BIN)/python -m bench.bench_shaping --maze medium
+	$(BIN)/python -m bench.bench_shaping --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
+	$(BIN)/python -m bench.bench_shaping --maze detour --distractors 16 --arms raw,tdrp,qrl,qrl-online,true --skip-overhead
+	$(BIN)/python -m bench.bench_presets
 
+# ruff, and the import contract (pyproject.toml, [tool.importlinter]): data flows one way.
 lint: $(STAMP)
 	$(BIN)/ruff check tdrp_cli tests bench
+	$(BIN)/lint-imports
 
 datasets: $(STAMP)
 	$(BIN)/tdrp collect 'maze:medium?start=random' --policy expert --episodes 200 --seed 0 -o datasets/maze-medium-expert.mcap --force

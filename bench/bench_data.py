@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrp_cli.collect import CollectConfig, collect, episode_seed, rollout
+from tdrp_cli.collect import CollectConfig, collect
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.data.schema import DatasetMeta
 from tdrp_cli.data.writer import EpisodeRecord, TrajectoryWriter
 from tdrp_cli.envs import make_env
-from tdrp_cli.policies import make_policy
+from tdrp_cli.rollout import episode_seed, make_policy, rollout
 
 
 def best_of(repeats: int, fn) -> tuple[float, object]:
@@ -144,7 +144,7 @@ def bench_collect(tmp: Path, episodes: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_data", description=__doc__)
     parser.add_argument("--steps", type=int, default=500_000)
     parser.add_argument("--episodes", type=int, default=200)
     args = parser.parse_args()

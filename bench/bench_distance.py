@@ -1,11 +1,12 @@
-"""Distance quality on mazes (issue figures), every method measured in one run, to bench/out/:
+"""Distance quality on mazes (issue figures), every method measured in one run (`python -m
+bench.bench_distance`), to the benchmarks' cache root (bench/out, or $TDRP_BENCH_CACHE):
 
 for maze:medium and maze:detour (start beside the goal, behind a long wall), each also with
 distractors=16: random-start expert data (train seed 0, 200 episodes; held-out seed 1000, 100
 episodes); the paper's loss at a few steps and the stitched shortest-path objective (qrl). On the
 held-out episodes: the Spearman figures, the ground truth (to the goal at rest and to the goal
 set) and both descent figures, beside raw observations, plain x-y distance and the true shortest
-path. Writes a landscape PNG per maze and bench/out/distance.json.
+path. Writes a landscape PNG per maze and distance.json there.
 """
 
 from __future__ import annotations
@@ -15,16 +16,14 @@ import json
 import time
 from pathlib import Path
 
-from bench_cache import collected
-
-from tdrp_cli.collect import CollectConfig
+from bench.lib.cache import cache_root, collected
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder
-from tdrp_cli.encoder.metrics import evaluate
 from tdrp_cli.envs import parse_env_spec
-from tdrp_cli.viz import landscape_figure
+from tdrp_cli.eval.metrics import evaluate
+from tdrp_cli.eval.viz import landscape_figure
 
-OUT = Path(__file__).resolve().parent / "out"
+OUT = cache_root()
 KEYS = [
     ("pairs_spearman", "pairs"),
     ("truth_spearman_goal", "truth goal"),
@@ -42,7 +41,7 @@ MAZES = {
 
 
 def dataset(spec: str, episodes: int, seed: int, name: str) -> Path:
-    return collected(CollectConfig(spec, OUT / f"{name}.mcap", policy="expert", episodes=episodes, seed=seed))
+    return collected(OUT, name, spec, policy="expert", episodes=episodes, seed=seed)
 
 
 def arms(steps: list[int], methods: list[str]) -> list[tuple[str, FitConfig]]:
@@ -71,8 +70,9 @@ def run(tag: str, spec: str, configs: list[tuple[str, FitConfig]]) -> dict:
         seconds = time.perf_counter() - started
         report = evaluate(encoder, held, maze)
         encoders.append((label, encoder))
-        results[label] = {key: report[f"tdrp_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
-        print(f"{label:16s}" + "".join(f"{report['tdrp_' + k]:12.3f}" for k, _ in KEYS) + f"{seconds:8.1f}", flush=True)
+        results[label] = {key: report[f"encoder_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
+        cells = "".join(f"{report['encoder_' + k]:12.3f}" for k, _ in KEYS)
+        print(f"{label:16s}" + cells + f"{seconds:8.1f}", flush=True)
     results["raw obs"] = {key: report[f"raw_{key}"] for key, _ in KEYS}
     print(f"{'raw obs':16s}" + "".join(f"{report['raw_' + k]:12.3f}" for k, _ in KEYS))
     results["x-y distance"] = {"descent": report["xy_descent"]}
@@ -85,12 +85,12 @@ def run(tag: str, spec: str, configs: list[tuple[str, FitConfig]]) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_distance", description=__doc__)
     parser.add_argument("--steps", default="25,50", help="Steps of the paper's loss.")
     parser.add_argument("--methods", default="tdrp,qrl")
     parser.add_argument("--mazes", default=",".join(MAZES))
     args = parser.parse_args()
-    OUT.mkdir(exist_ok=True)
+    OUT.mkdir(parents=True, exist_ok=True)
     configs = arms([int(s) for s in args.steps.split(",")], args.methods.split(","))
     results = {tag: run(tag, MAZES[tag], configs) for tag in args.mazes.split(",")}
     (OUT / "distance.json").write_text(json.dumps(results, indent=1))

@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import argparse
 import resource
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from reference_loss import reference_loss  # noqa: E402
-
-from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer, mean_loss  # noqa: E402
-from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
+from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer
+from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.encoder.objectives.tdrp import mean_loss
+from tests.reference_loss import reference_loss  # tests/ is a namespace package from the project root
 
 
 def synthetic_states(states: int, obs_dim: int, episode_len: int, seed: int = 0) -> EpisodeStates:
@@ -100,7 +97,7 @@ def bench_epoch(states: int, step: int, obs_dim: int, episode_len: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_encoder", description=__doc__)
     parser.add_argument("--states", type=int, default=1_000_000)
     parser.add_argument("--step", type=int, default=50)
     parser.add_argument("--obs-dim", type=int, default=64)

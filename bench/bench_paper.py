@@ -1,4 +1,5 @@
-"""The paper's comparisons as one rerunnable benchmark (`make bench-paper`), written to bench/RESULTS.md.
+"""The paper's comparisons as one rerunnable benchmark (`make bench-paper`, or from the project root
+`python -m bench.bench_paper`), written to bench/RESULTS.md.
 
 On maze:medium and maze:medium?distractors=16 (random-start expert data: 200 training episodes,
 seed 0; 100 held-out episodes, seed 1000):
@@ -13,8 +14,9 @@ seed 0; 100 held-out episodes, seed 1000):
    same steps), and the chain (skill 1 until it reaches the waypoint, then skill 2) is evaluated
    on the full task.
 
-Every part caches its runs under --out, so an interrupted run resumes; `--parts report` only
-rewrites RESULTS.md and its PNGs from what is there. `--smoke` runs everything tiny (the test).
+Every part caches its datasets, encoders and runs under --out (default: the cache root's paper/,
+see bench.lib.cache), keyed by their configuration, so an interrupted run resumes; `--parts report`
+only rewrites RESULTS.md and its PNGs from what is there. `--smoke` runs everything tiny (the test).
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ import os
 import platform
 import shlex
 import sys
-import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -36,23 +37,21 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_cache import collected, trained  # noqa: E402
-from bench_shaping import TrueDistance, at, first_reach, reward_model  # noqa: E402
-
-from tdrp_cli.collect import CollectConfig, episode_seed, rollout  # noqa: E402
+from bench.lib.cache import cache_root, collected, curve_and_seconds, trained  # noqa: E402
+from bench.lib.cache import fitted as cached_fit  # noqa: E402
+from bench.lib.curves import at, first_reach, on_grid, reach_cell  # noqa: E402
+from bench.lib.rewards import reward_model, true_distance  # noqa: E402
 from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
-from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
-from tdrp_cli.encoder.io import load_encoder, save_encoder  # noqa: E402
-from tdrp_cli.encoder.metrics import evaluate  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.encoder.model import Encoder  # noqa: E402
 from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
 from tdrp_cli.envs.maze import SUCCESS_RADIUS, MazeLayout  # noqa: E402
-from tdrp_cli.policies import PPOPolicy  # noqa: E402
+from tdrp_cli.eval.metrics import evaluate  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
-from tdrp_cli.rl.callbacks import read_curve  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig, versions  # noqa: E402
+from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
+from tdrp_cli.rl.train import versions  # noqa: E402
+from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 MAZES = {"medium": "maze:medium", "medium-d16": "maze:medium?distractors=16"}
@@ -96,7 +95,8 @@ class Scale:
 
 
 def dataset(out: Path, spec: str, episodes: int, seed: int, name: str, policy: str = "expert") -> Dataset:
-    return load_dataset(collected(CollectConfig(spec, out / "data" / f"{name}.mcap", policy, episodes, seed)))
+    """The dataset of that CollectConfig (cached under `out`; `name` is its readable prefix)."""
+    return load_dataset(collected(out, name, spec, policy, episodes, seed))
 
 
 def random_start(spec: str) -> str:
@@ -110,23 +110,13 @@ def encoder_arms() -> list[tuple[str, str, int]]:
 
 
 def run_name(tag: str, label: str) -> str:
-    """The cache name of a maze's encoder or PPO run: `medium-tdrp-step25`."""
+    """The readable prefix of a maze's encoder or PPO run in the cache: `medium-tdrp-step25`."""
     return f"{tag}-{label.replace(' ', '-').replace('=', '')}"
 
 
 def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
-    """The encoder fitted on `data` (cached on disk with its fit time)."""
-    path = out / "encoders" / f"{name}.pt"
-    if path.exists():
-        encoder, payload = load_encoder(path)
-        return encoder, float(payload["train"]["seconds"])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
-    config = FitConfig(method=method, step=step, val_frac=0.0, epochs=scale.epochs)
-    encoder = fit_encoder(data, config).encoder
-    seconds = time.perf_counter() - started
-    save_encoder(path, encoder, method, {"step": step, "epochs": config.epochs, "seconds": seconds}, {}, {})
-    return encoder, seconds
+    """The encoder fitted on `data` (cached under `out` with its fit time)."""
+    return cached_fit(out, name, data, FitConfig(method=method, step=step, val_frac=0.0, epochs=scale.epochs))
 
 
 # ---------------------------------------------------------------- part 1: distance quality
@@ -144,12 +134,12 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
         encoder, seconds = fitted(out, run_name(tag, label), train_data, method, step, scale)
         encoders[label] = encoder
         report = evaluate(encoder, held, maze)
-        rows[label] = {key: report[f"tdrp_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
+        rows[label] = {key: report[f"encoder_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
         print(f"  {label:18s} descent {rows[label]['descent']:.3f}  fit {seconds:.0f} s", file=sys.stderr)
     rows["raw obs"] = {key: report[f"raw_{key}"] for key, _ in KEYS}
     rows["x-y distance"] = {"descent": report["xy_descent"]}
     rows["true distance"] = {"descent": report["true_descent"]}
-    from tdrp_cli.viz import landscape_figure
+    from tdrp_cli.eval.viz import landscape_figure
 
     methods = [a[0] for a in encoder_arms()[: len(METHODS)]]
     ablation = [f"tdrp step={s}" for s in ABLATION]
@@ -161,13 +151,12 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
 # ---------------------------------------------------------------- part 2: shaping
 
 
-def ppo(out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None) -> Path:
-    """One PPO run (cached): its run directory."""
-    config = TrainConfig(
-        env=env, run_dir=out / "runs" / f"{name}-seed{seed}", ppo=MAZE, preset="maze", timesteps=steps, seed=seed,
+def ppo(out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None) -> RunDir:
+    """One PPO run (cached under `out`): its run directory."""
+    return trained(
+        out, f"{name}-seed{seed}", reward, env=env, learner=MAZE, preset="maze", timesteps=steps, seed=seed,
         checkpoint_every=steps, init_policy=init,
     )  # fmt: skip
-    return trained(config, reward)
 
 
 def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
@@ -184,9 +173,9 @@ def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
     for label, model in arms:
         curves, seconds = [], []
         for seed in range(scale.seeds):
-            run_dir = ppo(out, run_name(tag, label), spec, seed, scale.steps, model)
-            curves.append(read_curve(run_dir / "curve.csv"))
-            seconds.append(json.loads((run_dir / "summary.json").read_text())["seconds"])
+            curve, run_seconds = curve_and_seconds(ppo(out, run_name(tag, label), spec, seed, scale.steps, model))
+            curves.append(curve)
+            seconds.append(run_seconds)
         marks = [m for m in (50_000, 100_000, 300_000) if m <= scale.steps] or [scale.steps]
         rows[label] = {
             "success": {str(m): [at(c, m) for c in curves] for m in marks},
@@ -235,7 +224,7 @@ def evaluate_chain(first: Path, second: Path, episodes: int, distance: RewardMod
     speed and distance to skill 2's initial set (the paper's Figure 7b)."""
     env = make_env(CHAIN_TASK)
     layout = MazeLayout.load(str(LAYOUTS / "medium-to-waypoint.txt"))
-    chain = ChainPolicy(PPOPolicy(first, env), PPOPolicy(second, env), layout.cell_center(layout.goal_cell))
+    chain = ChainPolicy(TrainedPolicy(first, env), TrainedPolicy(second, env), layout.cell_center(layout.goal_cell))
     success, handoffs = [], []
     for i in range(episodes):
         record = rollout(env, chain, i, episode_seed(20_000, i))
@@ -262,31 +251,28 @@ def chain_part(out: Path, scale: Scale) -> dict:
     print(f"\n[chain] {CHAIN_TASK} via the waypoint cell, {scale.seeds} seeds", file=sys.stderr)
     for seed in range(scale.seeds):
         # The given skills, trained with the true shortest-path distance (skills are not the subject).
-        start2 = layout2.cell_center(layout2.start_cells[0])
-        second = ppo(out, "skill2", SKILL2, seed, scale.skill_steps, TrueDistance(layout2, obs_dim, start2, SKILL2))
-        start1 = layout1.cell_center(layout1.start_cells[0])
-        first = ppo(out, "skill1", SKILL1, seed, scale.skill_steps, TrueDistance(layout1, obs_dim, start1, SKILL1))
+        second = ppo(out, "skill2", SKILL2, seed, scale.skill_steps, true_distance(layout2, obs_dim, SKILL2))
+        first = ppo(out, "skill1", SKILL1, seed, scale.skill_steps, true_distance(layout1, obs_dim, SKILL1))
         # Skill 2's initial set: the starts of its successful runs (its expert's if it never succeeds).
-        runs = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-runs-seed{seed}", str(second / "policy.zip"))
+        runs = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-runs-seed{seed}", str(second.policy))
         source = "skill 2 policy"
         if runs.episode_success.sum() < 5:
             runs, source = dataset(out, SKILL2, 50, 3000 + seed, f"skill2-expert-seed{seed}"), "skill 2 expert"
         chain_rewards = {m: reward_model(e, runs, "paper", SKILL1, "initial") for m, e in encoders.items()}
         arms = {
-            "no fine-tuning": first / "policy.zip",
+            "no fine-tuning": first.policy,
             "fine-tuned, raw reward": ppo(
-                out, "finetune-raw", SKILL1, seed, scale.finetune_steps, None, first / "policy.zip"
-            ),
+                out, "finetune-raw", SKILL1, seed, scale.finetune_steps, None, first.policy
+            ).policy,
             **{
                 f"fine-tuned, chain reward ({m})": ppo(
-                    out, f"finetune-chain-{m}", SKILL1, seed, scale.finetune_steps, r, first / "policy.zip"
-                )
+                    out, f"finetune-chain-{m}", SKILL1, seed, scale.finetune_steps, r, first.policy
+                ).policy
                 for m, r in chain_rewards.items()
             },
         }
         for label, policy in arms.items():
-            path = policy if policy.suffix == ".zip" else policy / "policy.zip"
-            result = evaluate_chain(path, second / "policy.zip", scale.chain_episodes, chain_rewards["qrl"])
+            result = evaluate_chain(policy, second.policy, scale.chain_episodes, chain_rewards["qrl"])
             result["initial_states_from"] = source
             rows.setdefault(label, []).append(result)
             print(f"  seed {seed} {label:32s} chain {result['chain_success']:.0%}", file=sys.stderr)
@@ -307,9 +293,8 @@ def seeds_cell(values: list[float]) -> str:
 def success_figure(rows: dict, title: str, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.2))
     steps = max(max(c["timesteps"][-1] for c in row["curves"]) for row in rows.values())
-    grid = np.linspace(0, steps, 120)
     for label, row in rows.items():
-        ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in row["curves"]])
+        grid, ys = on_grid(row["curves"], steps)
         ax.plot(grid, ys.mean(0), label=label)
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.12)
     ax.set(xlabel="env steps", ylabel="success rate (last 100 episodes)", title=title, ylim=(-0.02, 1.02))
@@ -406,7 +391,7 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
                 "|---|" + "---:|" * (len(marks) + 2),
             ]
             for label, row in rows.items():
-                reach = " / ".join("never" if np.isnan(r) else f"{r / 1000:.0f}k" for r in row["to_80"])
+                reach = reach_cell(row["to_80"])
                 lines.append(
                     f"| {label} | " + " | ".join(seeds_cell(row["success"][m]) for m in marks)
                     + f" | {reach} | {np.mean(row['seconds']):.0f} |"
@@ -442,12 +427,14 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.bench_paper", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--parts", default="distance,shaping,chain,report")
     parser.add_argument("--mazes", default=",".join(MAZES))
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--steps", type=int, default=None, help="PPO steps of the shaping part.")
-    parser.add_argument("--out", type=Path, default=BENCH / "out" / "paper")
+    parser.add_argument("--out", type=Path, default=cache_root() / "paper", help="Cache and results (bench.lib.cache).")
     parser.add_argument("--results", type=Path, default=BENCH / "RESULTS.md")
     parser.add_argument("--smoke", action="store_true", help="Everything tiny: checks the code paths, not the method.")
     args = parser.parse_args()
@@ -458,7 +445,7 @@ def main() -> None:
         scale = replace(scale, seeds=args.seeds or scale.seeds, steps=args.steps or scale.steps)
     parts = set(args.parts.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
-    command = "python bench/bench_paper.py " + shlex.join(sys.argv[1:])
+    command = "python -m bench.bench_paper " + shlex.join(sys.argv[1:])
     if parts - {"report"}:  # the report names the invocations that made its runs
         with open(args.out / "commands.txt", "a") as stream:
             stream.write(command.strip() + "\n")

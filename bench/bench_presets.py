@@ -1,4 +1,5 @@
-"""Why the maze presets are what they are, in two parts (runs cached in bench/out/presets):
+"""Why the maze presets are what they are, in two parts (`python -m bench.bench_presets`; runs cached
+by bench.lib.cache, the figure in the cache root's presets/):
 
 - `medium`: PPO on maze:medium with the TDRP reward (step 25, paper form), one seed each, 150k
   steps: the paper's Table 3 PPO against the maze preset, and the maze preset's lambda * d(s_0)
@@ -13,26 +14,19 @@
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
-import numpy as np
-import torch
+from bench.lib.cache import ROOT, cache_root, curve_and_seconds, fitted, trained
+from bench.lib.curves import at, peak, per_seed
+from bench.lib.rewards import true_distance
+from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.encoder.fit import FitConfig
+from tdrp_cli.envs.maze import MazeLayout
+from tdrp_cli.goals import make_goals
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.presets import start_scaled_lambda
+from tdrp_cli.rl.presets import MAZE, PAPER, PPOPreset
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_cache import curve_and_seconds, trained  # noqa: E402
-from bench_shaping import TrueDistance, at, peak  # noqa: E402
-
-from tdrp_cli.data.reader import load_dataset  # noqa: E402
-from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
-from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
-from tdrp_cli.goals import make_goals  # noqa: E402
-from tdrp_cli.reward.model import RewardModel  # noqa: E402
-from tdrp_cli.rl.presets import MAZE, PAPER, PPOPreset  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "bench" / "out" / "presets"
+OUT = cache_root() / "presets"  # the figure; the runs: bench.lib.cache
 DETOUR_VARIANTS = {
     "maze preset": {},
     "gamma 0.995": {"gamma": 0.995},
@@ -42,18 +36,27 @@ DETOUR_VARIANTS = {
 }
 
 
-def cached_run(run: Path, env: str, ppo: PPOPreset, steps: int, seed: int, reward) -> dict:
+def cached_run(prefix: str, env: str, ppo: PPOPreset, steps: int, seed: int, reward) -> dict:
     """The run's learning curve (with its wall time), training it first unless it is done."""
-    config = TrainConfig(
-        env=env, run_dir=run, ppo=ppo, preset="bench", timesteps=steps, seed=seed, checkpoint_every=steps
+    run = trained(
+        cache_root(),
+        prefix,
+        reward,
+        env=env,
+        learner=ppo,
+        preset="bench",
+        timesteps=steps,
+        seed=seed,
+        checkpoint_every=steps,
     )
-    curve, seconds = curve_and_seconds(trained(config, reward))
+    curve, seconds = curve_and_seconds(run)
     return curve | {"seconds": seconds}
 
 
 def medium(steps: int, seed: int) -> None:
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
-    encoder = fit_encoder(data, FitConfig(method="tdrp", step=25, epochs=20, val_frac=0.0)).encoder
+    config = FitConfig(method="tdrp", step=25, epochs=20, val_frac=0.0)
+    encoder = fitted(cache_root(), "presets-medium-tdrp", data, config)[0]
     goals = make_goals(encoder, data)
     arms = [
         ("paper PPO (Table 3), shaping 0.5", PAPER, 0.5),
@@ -64,9 +67,10 @@ def medium(steps: int, seed: int) -> None:
     print(f"maze:medium, TDRP reward (step 25), seed {seed}, {steps:,} steps; shaping = lambda * d(s_0)")
     print(f"{'arm':36s}{'@50k':>8s}{'@100k':>8s}{'@end':>8s}{'steps/s':>10s}")
     for name, ppo, shaping in arms:
-        model = RewardModel(encoder, torch.from_numpy(goals.centres), shaping / goals.start_distance, "paper")
-        run = OUT / name.replace(" ", "-").replace(",", "").replace("(", "").replace(")", "").lower()
-        curve = cached_run(run, "maze:medium", ppo, steps, seed, model)
+        lam = start_scaled_lambda(goals.start_distance, shaping)
+        model = RewardModel.from_goals(encoder, goals, lam=lam, form="paper", env_spec="maze:medium")
+        prefix = f"presets-medium-{'paper' if ppo is PAPER else 'maze'}-shaping{shaping}-seed{seed}"
+        curve = cached_run(prefix, "maze:medium", ppo, steps, seed, model)
         print(
             f"{name:36s}{at(curve, 50_000):8.0%}{at(curve, 100_000):8.0%}"
             f"{curve['success_rate'][-1]:8.0%}{curve['timesteps'][-1] / curve['seconds']:10,.0f}",
@@ -82,19 +86,19 @@ def detour(steps: int, seeds: int) -> None:
 
     fig, axes = plt.subplots(1, len(DETOUR_VARIANTS), figsize=(3.2 * len(DETOUR_VARIANTS), 3), sharey=True)
     layout = MazeLayout.load("detour")
-    truth = TrueDistance(layout, 8, layout.cell_center(layout.start_cells[0]), "maze:detour")
+    truth = true_distance(layout, 8, "maze:detour")
     print(f"\nmaze:detour, true shortest-path reward (paper form, 0.5), seeds 0..{seeds - 1}, {steps:,} steps")
     print(f"{'PPO':16s}{'@100k':>18s}{'best':>18s}{'final':>18s}   best at (steps)")
     for ax, (name, overrides) in zip(axes, DETOUR_VARIANTS.items(), strict=True):
         ppo = MAZE.with_overrides(**overrides)
         tag = name.replace(" ", "-")
         curves = [
-            cached_run(OUT / "detour" / f"{tag}-seed{s}", "maze:detour", ppo, steps, s, truth) for s in range(seeds)
+            cached_run(f"presets-detour-{tag}-seed{s}", "maze:detour", ppo, steps, s, truth) for s in range(seeds)
         ]
         peaks, best_at = zip(*(peak(c) for c in curves), strict=True)
 
         def cell(values: list[float]) -> str:
-            return f"{np.mean(values):4.0%} " + "/".join(f"{v:.0%}" for v in values)
+            return per_seed(values, width=4)
 
         print(
             f"{name:16s}{cell([at(c, 100_000) for c in curves]):>18s}{cell(list(peaks)):>18s}"
@@ -115,7 +119,7 @@ def detour(steps: int, seeds: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_presets", description=__doc__)
     parser.add_argument("--parts", default="medium,detour")
     parser.add_argument("--steps", type=int, default=None, help="Default 150k (medium), 300k (detour).")
     parser.add_argument("--seed", type=int, default=0, help="The medium part's seed.")

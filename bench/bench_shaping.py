@@ -5,8 +5,8 @@ action episodes added (`qrl-mixed`), and either trained online beside PPO (`-onl
 --online --online-method qrl` on the same logged data and the policy's own episodes); and a
 reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the shipped
 random-start expert data of that maze (with `--distractors N`: the same protocol collected on
-`maze:<maze>?distractors=N`, as bench_distance.py does). Prints success at 50k/100k/300k steps, the
-best success of the run (what `train` keeps as best.zip) and the steps to first reach 80%, writes a
+`maze:<maze>?distractors=N`, as bench.bench_distance does). Prints success at 50k/100k/300k steps, the
+best success of the run (what `train` keeps as its best policy) and the steps to first reach 80%, writes a
 PNG of success against steps, and times `train` with the reward model against without (same steps,
 same dynamics: lambda = 0).
 """
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import matplotlib
@@ -23,49 +23,27 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from bench_cache import collected, curve_and_seconds, trained  # noqa: E402
 
-from tdrp_cli.collect import CollectConfig  # noqa: E402
+from bench.lib.cache import ROOT, cache_root, collected, curve_and_seconds, fitted, trained  # noqa: E402
+from bench.lib.curves import at, best, first_reach, on_grid, per_seed, reach_cell  # noqa: E402
+from bench.lib.rewards import reward_model, true_distance  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
 from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
-from tdrp_cli.envs.maze_truth import FreeSpaceGrid  # noqa: E402
-from tdrp_cli.goals import make_goals  # noqa: E402
-from tdrp_cli.reward.model import MAZE_START_SHAPING, RewardModel, preset_lambda  # noqa: E402
+from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
 from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "bench" / "out" / "shaping"
-
-
-class TrueDistance:
-    """Duck-types RewardModel with the maze's true shortest-path distance (x-y of the obs)."""
-
-    def __init__(self, layout: MazeLayout, obs_dim: int, start_xy: np.ndarray, env: str):
-        self.grid = FreeSpaceGrid(layout, per_cell=20)
-        self.obs_dim = obs_dim
-        self.lam = MAZE_START_SHAPING / float(self._lookup(start_xy[None])[0])
-        self.form, self.mode, self.gamma, self.env_spec = "paper", "goal", 0.99, env
-
-    def _lookup(self, xy: np.ndarray) -> np.ndarray:
-        nearest = np.argmin(((xy[:, None, :] - self.grid.xy[None]) ** 2).sum(-1), axis=1)
-        return self.grid.geodesic[nearest]
-
-    def distance(self, obs: np.ndarray) -> np.ndarray:
-        return self._lookup(np.asarray(obs)[:, :2])  # achieved_goal = x, y
-
-    def shape(self, rewards, before, after):
-        return rewards - self.lam * after
+OUT = cache_root() / "shaping"  # the figure and the overhead runs; datasets, encoders and runs: bench.lib.cache
 
 
 @dataclass
 class Arm:
-    name: str
+    name: str  # the printed label
     reward: object | None
     online: dict = field(default_factory=dict)  # train --online options (empty: offline reward)
+    key: str = ""  # its name in ARMS: the readable prefix of its runs' cache names
 
 
 def identity_encoder(data) -> Encoder:
@@ -73,21 +51,6 @@ def identity_encoder(data) -> Encoder:
     states = np.concatenate([data.obs, data.final_obs])
     encoder.set_normaliser(states.mean(0), states.std(0))
     return encoder
-
-
-def reward_model(encoder: Encoder, data, form: str, env: str, source: str = "final") -> RewardModel:
-    """What `goals` then `shape --preset maze` make: `source` final (the goal) or initial (a chain)."""
-    goals = make_goals(encoder, data, source)
-    return RewardModel(
-        encoder,
-        torch.from_numpy(goals.centres),
-        preset_lambda("maze", goals.start_distance),
-        form,
-        0.99,
-        goals.mode,
-        env,
-        "maze",
-    )
 
 
 ARMS = (
@@ -115,7 +78,7 @@ def tag_of(maze: str, distractors: int) -> str:
 def random_episodes(maze: str, distractors: int = 0) -> Path:
     """200 random-action episodes of 100 steps from random starts: data off the experts' paths."""
     spec = f"{env_spec(maze, distractors)}{'&' if distractors else '?'}start=random&max_steps=100"
-    return collected(CollectConfig(spec, OUT / f"{tag_of(maze, distractors)}-random.mcap", "random", 200, 5000))
+    return collected(cache_root(), f"{tag_of(maze, distractors)}-random", spec, "random", 200, 5000)
 
 
 def expert_episodes(maze: str, distractors: int = 0) -> Path:
@@ -123,7 +86,7 @@ def expert_episodes(maze: str, distractors: int = 0) -> Path:
     if not distractors:
         return ROOT / "datasets" / f"maze-{maze}-expert.mcap"
     spec = f"{env_spec(maze, distractors)}&start=random"
-    return collected(CollectConfig(spec, OUT / f"{tag_of(maze, distractors)}-expert.mcap", "expert", 200, 0))
+    return collected(cache_root(), f"{tag_of(maze, distractors)}-expert", spec, "expert", 200, 0)
 
 
 def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[Arm]:
@@ -131,20 +94,18 @@ def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[
     expert = expert_episodes(maze, distractors)
     data = load_dataset(expert)
     layout = MazeLayout.load(maze)
-    start = layout.cell_center(layout.start_cells[0])
-    fitted: dict[str, Encoder] = {}
+    tag = tag_of(maze, distractors)
 
-    def encoder(method: str) -> Encoder:
-        if method not in fitted:
-            fitted[method] = fit_encoder(data, FitConfig(method=method, step=step, val_frac=0.0)).encoder
-        return fitted[method]
+    def encoder(method: str) -> Encoder:  # cached by its FitConfig and data
+        return fitted(cache_root(), f"{tag}-{method}", data, FitConfig(method=method, step=step, val_frac=0.0))[0]
 
     mixed: dict[str, RewardModel] = {}
 
     def mixed_reward() -> RewardModel:
         if not mixed:
             both = load_dataset([expert, random_episodes(maze, distractors)])
-            encoder = fit_encoder(both, FitConfig(method="qrl", step=step, val_frac=0.0)).encoder
+            config = FitConfig(method="qrl", step=step, val_frac=0.0)
+            encoder = fitted(cache_root(), f"{tag}-qrl-mixed", both, config)[0]
             mixed["model"] = reward_model(encoder, data, "paper", env)
         return mixed["model"]
 
@@ -170,55 +131,22 @@ def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[
         "qrl-potential": lambda: Arm(
             f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
         ),
-        "true": lambda: Arm("true shortest path", TrueDistance(layout, data.obs.shape[1], start, env)),
+        "true": lambda: Arm("true shortest path", true_distance(layout, data.obs.shape[1], env)),
     }
-    return [makers[name]() for name in chosen]
+    return [replace(makers[name](), key=name) for name in chosen]
 
 
-def run(arm: Arm, env: str, seed: int, steps: int, tag: str, maze_tag: str) -> tuple[dict, float]:
-    """One PPO run, cached by arm, seed and length: its learning curve and wall time."""
-    run_dir = OUT / maze_tag / (f"{tag}-seed{seed}" + ("" if steps == 300_000 else f"-{steps}steps"))
-    config = TrainConfig(
-        env=env,
-        run_dir=run_dir,
-        ppo=MAZE,
-        preset="maze",
-        timesteps=steps,
-        seed=seed,
-        checkpoint_every=steps,
-        online=bool(arm.online),
-        online_options=arm.online,
-    )
-    return curve_and_seconds(trained(config, arm.reward))
-
-
-def at(curve: dict, step: int) -> float:
-    index = np.searchsorted(curve["timesteps"], step)
-    return float(curve["success_rate"][min(index, len(curve["timesteps"]) - 1)])
-
-
-def peak(curve: dict, window: int = 100) -> tuple[float, int]:
-    """The best success rate over a full window of episodes (what `train` keeps as best.zip) and
-    the env step it was reached at; (0.0, 0) before any window is full."""
-    full = np.flatnonzero(curve["episodes"] >= window)
-    if not len(full):
-        return 0.0, 0
-    at_best = full[np.argmax(curve["success_rate"][full])]
-    return float(curve["success_rate"][at_best]), int(curve["timesteps"][at_best])
-
-
-def best(curve: dict, window: int = 100) -> float:
-    return peak(curve, window)[0]
-
-
-def first_reach(curve: dict, level: float = 0.8, min_episodes: int = 20) -> float:
-    """Env steps at which the success rate first reaches `level`, once it rests on enough episodes."""
-    hit = np.flatnonzero((curve["success_rate"] >= level) & (curve["episodes"] >= min_episodes))
-    return float(curve["timesteps"][hit[0]]) if len(hit) else float("nan")
+def run(arm: Arm, env: str, seed: int, steps: int, maze_tag: str) -> tuple[dict, float]:
+    """One PPO run, cached by its configuration and reward: its learning curve and wall time."""
+    run_dir = trained(
+        cache_root(), f"{maze_tag}-{arm.key}-seed{seed}", arm.reward, env=env, learner=MAZE, preset="maze",
+        timesteps=steps, seed=seed, checkpoint_every=steps, online=bool(arm.online), online_options=arm.online,
+    )  # fmt: skip
+    return curve_and_seconds(run_dir)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_shaping", description=__doc__)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--encoder-step", type=int, default=25)
@@ -240,27 +168,12 @@ def main() -> None:
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
     for arm in arms(args.maze, args.encoder_step, args.arms.split(","), args.distractors):
-        tag = arm.name.split(",")[0].replace(" ", "-").lower() + (
-            "-" + arm.name.split(", ")[1].split()[0] if ", " in arm.name else ""
-        )
-        curves, seconds = zip(
-            *(run(arm, env, seed, args.steps, tag, maze_tag) for seed in range(args.seeds)), strict=True
-        )
+        curves, seconds = zip(*(run(arm, env, seed, args.steps, maze_tag) for seed in range(args.seeds)), strict=True)
         timing[arm.name] = float(np.mean(seconds))
-        cells = [
-            f"{np.mean([at(c, m) for c in curves]):6.0%} " + "/".join(f"{at(c, m):.0%}" for c in curves) for m in marks
-        ]
-        reach = [first_reach(c) for c in curves]
-        peaks = [best(c) for c in curves]
-        cells.append(f"{np.mean(peaks):6.0%} " + "/".join(f"{p:.0%}" for p in peaks))
-        print(
-            f"{arm.name:34s}"
-            + "".join(f"{c:>16s}" for c in cells)
-            + f"{' / '.join('never' if np.isnan(r) else f'{r / 1000:.0f}k' for r in reach):>18s}",
-            flush=True,
-        )
-        grid = np.linspace(0, args.steps, 120)
-        ys = np.stack([np.interp(grid, c["timesteps"], c["success_rate"]) for c in curves])
+        cells = [per_seed([at(c, m) for c in curves]) for m in marks] + [per_seed([best(c) for c in curves])]
+        reach = reach_cell([first_reach(c) for c in curves])
+        print(f"{arm.name:34s}" + "".join(f"{c:>16s}" for c in cells) + f"{reach:>18s}", flush=True)
+        grid, ys = on_grid(curves, args.steps)
         ax.plot(grid, ys.mean(0), label=arm.name)
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
     ax.set_xlabel("env steps")
@@ -279,8 +192,7 @@ def overhead(steps: int) -> None:
     """Wall time of the same run with a TDRP reward model at lambda = 0 (same dynamics as raw)."""
     data = load_dataset(ROOT / "datasets" / "maze-medium-expert.mcap")
     encoder = fit_encoder(data, FitConfig(method="tdrp", step=25, epochs=1, val_frac=0.0)).encoder
-    silent = reward_model(encoder, data, "paper", "maze:medium")
-    silent.lam = 0.0
+    silent = reward_model(encoder, data, "paper", "maze:medium", lam=0.0)
     times = {}
     for name, model in (("without", None), ("with", silent), ("without ", None), ("with ", silent)):
         run_dir = OUT / f"overhead-{name.strip()}-{time.time_ns()}"
@@ -289,7 +201,7 @@ def overhead(steps: int) -> None:
             TrainConfig(
                 env="maze:medium",
                 run_dir=run_dir,
-                ppo=MAZE,
+                learner=MAZE,
                 preset="maze",
                 timesteps=steps,
                 seed=0,

@@ -98,6 +98,14 @@ class CollectSummary:
 
 
 def dataset_meta(config: CollectConfig, env, policy_name: str, dataset_id: str, shard: int) -> DatasetMeta:
+    """The shard's metadata; maze data also carries its layout and path ratio (ground truth travels
+    with the data, whatever the spec named: a built-in, a generated layout or a file)."""
+    maze = {}
+    if env.family == "maze":
+        from tdrp_cli.envs.maze import maze_layout_of
+
+        layout = maze_layout_of(env)
+        maze = {"maze_name": layout.name, "maze_rows": list(layout.rows), "maze_ratio": layout.path_ratio}
     return DatasetMeta(
         env_spec=config.env_spec,
         obs_dim=int(env.observation_space.shape[0]),
@@ -112,6 +120,7 @@ def dataset_meta(config: CollectConfig, env, policy_name: str, dataset_id: str, 
         shards=config.num_envs,
         tool_version=__version__,
         created=datetime.now(UTC).isoformat(timespec="seconds"),
+        **maze,
     )
 
 

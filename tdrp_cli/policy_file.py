@@ -1,4 +1,4 @@
-"""Load an SB3 PPO zip without unpickling anything.
+"""Load an SB3 zip (PPO or SAC) without unpickling anything.
 
 An SB3 zip stores some fields (spaces, schedules, the policy class) as pickled blobs, and
 unpickling a file can run code. Every such field is replaced here by an object built from the env
@@ -36,19 +36,48 @@ def _check_space(entry: dict[str, Any], space, key: str, path: Path):
     return space
 
 
+def algo_of(path: Path) -> str:
+    """`ppo` or `sac`: which learner wrote an SB3 zip (from its readable policy class text)."""
+    policy = _data(path).get("policy_class", {})
+    text = f"{policy.get('__module__', '')} {policy.get('__init__', '')}"
+    if "SACPolicy." in text:
+        return "sac"
+    if "ActorCriticPolicy." in text:
+        return "ppo"
+    raise PolicyError(f"{path}: a policy of neither PPO nor SAC; tdrp loads those two")
+
+
+def _is_replay_buffer(entry: dict[str, Any]) -> bool:
+    """SB3's ReplayBuffer, or tdrp's subclass of it that shapes sampled batches."""
+    module = entry.get("__module__")
+    text = " ".join(str(v) for v in entry.values() if isinstance(v, str) and v.startswith("<function"))
+    return (module == "stable_baselines3.common.buffers" and "ReplayBuffer." in text) or (
+        module == "tdrp_cli.rl.replay" and "ShapedReplayBuffer." in text
+    )
+
+
 def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
     """The safe stand-in for one pickled field of an SB3 zip."""
-    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.buffers import ReplayBuffer, RolloutBuffer
     from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+    from stable_baselines3.sac.policies import SACPolicy
 
     if key == "observation_space":
         return _check_space(entry, env.observation_space, key, path)
     if key == "action_space":
         return _check_space(entry, env.action_space, key, path)
-    if key == "policy_class" and "ActorCriticPolicy." in str(entry.get("__init__", "")):
+    init = str(entry.get("__init__", ""))
+    if key == "policy_class" and "ActorCriticPolicy." in init:
         return ActorCriticPolicy
-    if key == "rollout_buffer_class" and "RolloutBuffer." in str(entry.get("__init__", "")):
+    if key == "policy_class" and "SACPolicy." in init:
+        return SACPolicy
+    if key == "rollout_buffer_class" and "RolloutBuffer." in init:
         return RolloutBuffer
+    if key == "replay_buffer_class" and _is_replay_buffer(entry):
+        return ReplayBuffer  # acting needs none; a resumed run sets its own (rl/replay.py)
+    if key == "train_freq":
+        return TrainFreq(1, TrainFrequencyUnit.STEP)  # acting needs none; a resumed run sets its own
     if key in RUNTIME_STATE:
         return None
     if key in ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate"):
@@ -56,23 +85,33 @@ def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
     raise PolicyError(f"{path}: field {key!r} is pickled ({entry.get(':type:')}); refusing to unpickle it")
 
 
-def load_ppo(path: Path, env) -> Any:
-    """`PPO.load` with every pickled field replaced; raises `PolicyError` on anything unknown."""
-    from stable_baselines3 import PPO
-
+def _data(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise PolicyError(f"{path}: no such policy file")
     try:
         with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
+            return json.loads(archive.read("data"))
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PolicyError(f"{path}: not a stable-baselines3 zip ({exc})") from None
-    custom = {
+
+
+def load_policy(path: Path, env, algo: str | None = None, custom: dict[str, Any] | None = None) -> Any:
+    """`PPO.load` or `SAC.load` (`algo`, default: whichever wrote the zip) with every pickled field
+    replaced (and `custom` on top); raises `PolicyError` on anything unknown."""
+    from stable_baselines3 import PPO, SAC
+
+    data = _data(path)
+    found = algo_of(path)
+    if algo is not None and found != algo:
+        raise PolicyError(f"{path}: a {found.upper()} policy, this run trains {algo.upper()}")
+    replaced = {
         key: _replacement(key, entry, env, path)
         for key, entry in data.items()
         if isinstance(entry, dict) and ":serialized:" in entry
     }
+    learner = {"ppo": PPO, "sac": SAC}[found]
     try:
-        return PPO.load(path, custom_objects=custom, device="cpu")
-    except Exception as exc:  # shape mismatches in the state dict, a non-PPO zip, ...
-        raise PolicyError(f"{path}: cannot load as a PPO policy ({exc})") from None
+        return learner.load(path, custom_objects={**replaced, **(custom or {})}, device="cpu")
+    except Exception as exc:  # shape mismatches in the state dict, a foreign zip, ...
+        first = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        raise PolicyError(f"{path}: cannot load as a {found.upper()} policy ({first})") from None

@@ -38,13 +38,13 @@ class RandomPolicy:
         return self.space.sample()
 
 
-class PPOPolicy:
-    """A stable-baselines3 PPO zip, acting deterministically (its mean action)."""
+class TrainedPolicy:
+    """A stable-baselines3 zip (PPO or SAC), acting deterministically (its mean action)."""
 
     def __init__(self, path: Path, env):
-        from tdrp_cli.policy_file import load_ppo
+        from tdrp_cli.policy_file import load_policy
 
-        self.model = load_ppo(path, env)
+        self.model = load_policy(path, env)
         self.name = str(path)
 
     def reset(self, seed: int) -> None:
@@ -56,7 +56,7 @@ class PPOPolicy:
 
 
 def make_policy(kind: str, env) -> Policy:
-    """`random`, `expert`, or a path to an SB3 PPO zip."""
+    """`random`, `expert`, or a path to an SB3 (PPO or SAC) zip."""
     if kind == "random":
         return RandomPolicy(env)
     if kind == "expert":
@@ -64,8 +64,8 @@ def make_policy(kind: str, env) -> Policy:
 
         return make_expert(env)
     if kind.endswith(".zip"):
-        return PPOPolicy(Path(kind), env)
-    raise PolicyError(f"unknown policy {kind!r}: expected random, expert or a PPO .zip file")
+        return TrainedPolicy(Path(kind), env)
+    raise PolicyError(f"unknown policy {kind!r}: expected random, expert or an SB3 (PPO or SAC) .zip file")
 
 
 def episode_seed(seed: int, episode: int) -> int:

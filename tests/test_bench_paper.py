@@ -3,6 +3,8 @@ the chain's handoff works with two scripted skills."""
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import re
 import subprocess
 import sys
@@ -10,12 +12,19 @@ import sys
 import numpy as np
 from conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "bench"))
-import bench_paper  # noqa: E402
+if importlib.util.find_spec("bench") is None:  # `python -m pytest` from the root finds it; bare `pytest` does not
+    spec = importlib.util.spec_from_file_location("bench", ROOT / "bench" / "__init__.py")
+    sys.modules["bench"] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sys.modules["bench"])
 
-from tdrp_cli.collect import episode_seed, rollout  # noqa: E402
+from bench import bench_paper  # noqa: E402
+from bench.lib.cache import CACHE_VARIABLE, cache_root, entry, run_key  # noqa: E402
+from bench.lib.rewards import true_distance  # noqa: E402
 from tdrp_cli.envs import make_env  # noqa: E402
 from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
+from tdrp_cli.rl.presets import MAZE  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig  # noqa: E402
+from tdrp_cli.rollout import episode_seed, rollout  # noqa: E402
 
 
 def table_rows(text: str, heading: str) -> dict[str, list[str]]:
@@ -27,8 +36,9 @@ def table_rows(text: str, heading: str) -> dict[str, list[str]]:
 def test_smoke_run_writes_every_table_and_figure(tmp_path):
     results = tmp_path / "RESULTS.md"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "bench_paper.py"), "--smoke", "--mazes", "medium",
+        [sys.executable, "-m", "bench.bench_paper", "--smoke", "--mazes", "medium",
          "--out", str(tmp_path / "out"), "--results", str(results)],
+        cwd=ROOT, env={**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache")},
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -49,7 +59,35 @@ def test_smoke_run_writes_every_table_and_figure(tmp_path):
     ]  # fmt: skip
     for name in ("landscape-medium", "ablation-medium", "success-medium", "chain"):
         assert (tmp_path / "results" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
-    assert re.search(r"torch 2\.13\.0", text) and "bench_paper.py --smoke" in text
+    assert re.search(r"torch 2\.13\.0", text) and "python -m bench.bench_paper --smoke" in text
+    assert not (tmp_path / "cache").exists()  # --out holds everything the run made
+
+
+def test_cached_runs_are_named_by_their_configuration(tmp_path, monkeypatch):
+    """A run's cache directory comes from its TrainConfig (but the run directory) and its reward,
+    never from a label: another configuration gets another directory, the same one finds its own
+    whatever prefix it was made under; $TDRP_BENCH_CACHE moves the cache root."""
+
+    def config(seed: int = 0, run_dir=tmp_path) -> TrainConfig:
+        return TrainConfig(env="maze:medium", run_dir=run_dir, learner=MAZE, preset="maze", timesteps=1000, seed=seed)
+
+    layout = MazeLayout.load("medium")
+    truth = true_distance(layout, 8, "maze:medium")
+    keys = [
+        run_key(config(), None, tmp_path),
+        run_key(config(seed=1), None, tmp_path),
+        run_key(config(), truth, tmp_path),
+        run_key(config(), true_distance(layout, 8, "maze:medium?distractors=0"), tmp_path),
+    ]
+    assert len(set(keys)) == len(keys)
+    assert run_key(config(run_dir=tmp_path / "elsewhere"), true_distance(layout, 8, "maze:medium"), tmp_path) == keys[2]
+    (tmp_path / "runs" / f"old-label-{keys[0]}").mkdir(parents=True)
+    assert entry(tmp_path / "runs", "new-label", keys[0]).name == f"old-label-{keys[0]}"
+    assert entry(tmp_path / "runs", "new-label", keys[1]).name == f"new-label-{keys[1]}"
+    monkeypatch.setenv(CACHE_VARIABLE, str(tmp_path / "cache"))
+    assert cache_root() == tmp_path / "cache"
+    monkeypatch.delenv(CACHE_VARIABLE)
+    assert cache_root() == ROOT / "bench" / "out"
 
 
 class ObservedSkill:

@@ -8,8 +8,8 @@ from conftest import SHIPPED
 from tdrp_cli.collect import CollectConfig, collect
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.fit import FitConfig, fit_encoder
-from tdrp_cli.eval.metrics import evaluate
 from tdrp_cli.envs import parse_env_spec
+from tdrp_cli.eval.metrics import evaluate
 
 pytestmark = pytest.mark.slow
 

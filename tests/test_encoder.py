@@ -115,8 +115,8 @@ def test_eval_encoder_with_ground_truth(encoder_file, tiny_dataset):
     for key in (*keys, "descent", "goal_set_descent"):
         assert -1 <= report[f"encoder_{key}"] <= 1 and -1 <= report[f"raw_{key}"] <= 1, key
     assert report["true_descent"] == 1.0 and 0 < report["xy_descent"] < 1
-    text = run_tdrp("eval-encoder", encoder_file, tiny_dataset)
-    assert text.code == 0 and "Spearman" in text.stdout and "ground truth" not in text.stdout
+    text = run_tdrp("eval-encoder", encoder_file, tiny_dataset)  # the data records its maze: ground truth too
+    assert text.code == 0 and "Spearman" in text.stdout and "ground truth" in text.stdout
 
 
 def test_viz_writes_real_pngs(encoder_file, tiny_dataset, tmp_path):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdrp_cli.rollout import rollout
 from tdrp_cli.envs import make_env, make_expert, parse_env_spec
 from tdrp_cli.envs.maze import MazeLayout, maze_layout_of
 from tdrp_cli.errors import EnvSpecError
+from tdrp_cli.rollout import rollout
 
 
 def test_spec_roundtrip_and_options():

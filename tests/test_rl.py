@@ -211,7 +211,7 @@ def test_train_writes_a_complete_run_directory(models, tmp_path):
     assert summary["timesteps"] == 1024 and summary["shaped_return"] < summary["raw_return"]
     files = RunDir(run)
     config = json.loads(files.config.read_text())
-    assert config["reward"]["lambda"] > 0 and config["ppo"]["n_steps"] == 64 and config["preset"] == "maze"
+    assert config["reward"]["lambda"] > 0 and config["learner"]["n_steps"] == 64 and config["preset"] == "maze"
     assert files.command.read_text().startswith("tdrp train")
     assert "stable-baselines3" in json.loads(files.versions.read_text())
     assert sorted((run / "checkpoints").iterdir()) == [files.checkpoint(1024), files.checkpoint(512)]
@@ -244,6 +244,10 @@ def test_resume_after_kill_9(tmp_path):
     assert result.json()["timesteps"] == 4096 and PPO.load(files.policy).num_timesteps == 4096
     curve = np.loadtxt(files.curve, delimiter=",", skiprows=1, ndmin=2)
     assert curve[-1, 0] == 4096 and len(list(run.glob("config.resume-*.json"))) == 1
+    # the resumed run goes on from its checkpoint: no row after it kept, counts carried over
+    assert (np.diff(curve[:, 0]) > 0).all() and (np.diff(curve[:, 1]) >= 0).all()
+    episodes = np.loadtxt(files.episode_log, delimiter=",", skiprows=1, ndmin=2)
+    assert curve[-1, 1] == len(episodes) and (np.diff(episodes[:, 0]) >= 0).all()
 
 
 def test_train_keeps_the_policy_of_the_best_success_rate(tmp_path):

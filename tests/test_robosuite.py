@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from conftest import run_tdrp
 
-from tdrp_cli.rollout import rollout
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env, make_expert
 from tdrp_cli.errors import EnvSpecError
+from tdrp_cli.rollout import rollout
 
 
 @pytest.mark.parametrize(
@@ -116,7 +116,7 @@ def test_door_training_with_a_reward_model_from_expert_demos(tmp_path):
     assert summary["steps_per_second"] > 0
     assert (run / "policy.zip").exists()
     config = json.loads((run / "config.json").read_text())
-    assert config["preset"] == "paper" and config["ppo"]["n_steps"] == 32 and config["ppo"]["num_envs"] == 2
+    assert config["preset"] == "paper" and config["learner"]["n_steps"] == 32 and config["learner"]["num_envs"] == 2
     assert config["reward"]["lambda"] == 0.05
     assert config["ppo_used"]["batch_size"] == 64  # the preset's 512, capped at n_steps * num_envs
     with open(run / "curve.csv", newline="") as stream:

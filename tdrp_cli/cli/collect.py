@@ -17,7 +17,7 @@ def collect_command(
     output: Annotated[
         Path, typer.Option("-o", "--output", help="Output .mcap file (a directory with --num-envs > 1).")
     ],
-    policy: Annotated[str, typer.Option(help="random, expert, or a stable-baselines3 PPO .zip.")] = "random",
+    policy: Annotated[str, typer.Option(help="random, expert, or a stable-baselines3 (PPO or SAC) .zip.")] = "random",
     episodes: Annotated[int, typer.Option(help="Episodes to record.")] = 10,
     num_envs: Annotated[int, typer.Option(help="Worker processes, one shard each.")] = 1,
     seed: Annotated[int, typer.Option(help="Base seed; episode i is seeded from (seed, i).")] = 0,

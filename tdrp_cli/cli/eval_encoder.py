@@ -1,4 +1,6 @@
-"""`tdrp eval-encoder enc.pt DATA... [--env maze:...]`: how well the distance counts transitions."""
+"""`tdrp eval-encoder enc.pt DATA... [--env maze:...]`: how well the distance counts transitions.
+
+Maze data records its layout, so the ground truth needs no `--env`; an explicit one wins."""
 
 from __future__ import annotations
 
@@ -23,7 +25,10 @@ ROWS = [
 def eval_encoder_command(
     encoder: Annotated[Path, typer.Argument(help="Encoder file from fit-encoder.", show_default=False)],
     data: DataArg,
-    env: Annotated[str | None, typer.Option(help="A maze spec: add the ground-truth figures.")] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(help="A maze spec for the ground-truth figures (default: the layout maze data records)."),
+    ] = None,
     clusters: Annotated[int, typer.Option(help="k-means centres of the goal set (ground truth).")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the pair sampling and k-means.")] = 0,
     json_out: JsonOpt = False,
@@ -32,11 +37,12 @@ def eval_encoder_command(
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
     from tdrp_cli.envs import parse_env_spec
-    from tdrp_cli.eval.metrics import evaluate
+    from tdrp_cli.eval.metrics import dataset_layout, evaluate
 
     model, header = load_encoder(encoder)
-    spec = parse_env_spec(env) if env else None
-    report = evaluate(model, load_dataset(data), spec, seed=seed, clusters=clusters)
+    dataset = load_dataset(data)
+    maze = parse_env_spec(env) if env else dataset_layout(dataset)
+    report = evaluate(model, dataset, maze, seed=seed, clusters=clusters)
     if json_out:
         print_json(report)
         return

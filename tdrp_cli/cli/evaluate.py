@@ -12,7 +12,7 @@ from tdrp_cli.cli._common import JsonOpt, deferred_progress, print_json
 
 def evaluate_command(
     env: Annotated[str, typer.Argument(help="Env spec.", show_default=False)],
-    policy: Annotated[Path, typer.Argument(help="A stable-baselines3 PPO zip.", show_default=False)],
+    policy: Annotated[Path, typer.Argument(help="A stable-baselines3 zip (PPO or SAC).", show_default=False)],
     episodes: Annotated[int, typer.Option(help="Episodes to roll out.")] = 20,
     seed: Annotated[int, typer.Option(help="Episode i is seeded from (seed, i).")] = 10_000,
     json_out: JsonOpt = False,

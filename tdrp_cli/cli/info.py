@@ -8,7 +8,8 @@ from tdrp_cli.cli._common import DataArg, JsonOpt, print_json
 
 
 def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
-    """Shards, episodes, steps, success rate, lengths, returns, dims, env spec, policy."""
+    """Shards, episodes, steps, success rate, lengths, returns, dims, env spec, policy; for a maze,
+    the path ratio of its layout (shortest path / straight line from start to goal)."""
     from tdrp_cli.data.summary import summarize
 
     summary = summarize(data)
@@ -29,5 +30,8 @@ def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
         ("format version", summary.format_version),
         ("size", f"{summary.bytes / 1e6:.2f} MB ({summary.bytes / max(summary.steps, 1):.1f} bytes/step)"),
     ]
+    if summary.maze_ratios:  # after the policy
+        ratios = ", ".join(f"{r:.2f}" for r in summary.maze_ratios)
+        rows.insert(10, ("path ratio", f"{ratios} (maze: shortest path / straight line, start to goal)"))
     for key, value in rows:
         typer.echo(f"{key:<15}{value}")

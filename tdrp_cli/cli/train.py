@@ -1,4 +1,5 @@
-"""`tdrp train ENV -o RUN_DIR [--reward-model reward.pt]`: PPO with or without the shaped reward.
+"""`tdrp train ENV -o RUN_DIR [--algo ppo|sac] [--reward-model reward.pt]`: a learner with or without
+the shaped reward.
 
 The learner's settings (`--lr`, `--n-steps`, ...) are not written here: each is a field of the
 preset (tdrp_cli.rl.presets), which carries its flag and help, and this module adds one option per
@@ -25,8 +26,14 @@ def _train(
     output: Annotated[Path, typer.Option("-o", "--output", help="Run directory (created).")],
     reward_model: Annotated[Path | None, typer.Option(help="Reward model from `tdrp shape`.")] = None,
     timesteps: Annotated[int, typer.Option(help="Env steps in total.")] = 300_000,
-    seed: Annotated[int, typer.Option(help="Seed of PPO and of the envs.")] = 0,
-    preset: Annotated[str | None, typer.Option(help="PPO preset: paper (Table 3) or maze; default by env.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the learner and of the envs.")] = 0,
+    algo: Annotated[
+        str, typer.Option(help="ppo (the paper) or sac (the authors' code), from stable-baselines3.")
+    ] = "ppo",
+    preset: Annotated[
+        str | None,
+        typer.Option(help="PPO: paper (Table 3) or maze; SAC: sb3 or robosuite (its benchmark); default by env."),
+    ] = None,
     online: Annotated[
         bool, typer.Option(help="Keep training the encoder on the policy's episodes (Algorithm 1).")
     ] = False,
@@ -46,13 +53,14 @@ def _train(
     json_out: JsonOpt = False,
     **learner: object,
 ) -> None:
-    """PPO (stable-baselines3), with the shaped reward applied in a VecEnv wrapper."""
+    """PPO or SAC (stable-baselines3) with the shaped reward: in a VecEnv wrapper for PPO, on each
+    sampled batch of the replay buffer for SAC."""
     from tdrp_cli.envs import parse_env_spec
     from tdrp_cli.rl.callbacks import TrainProgress
     from tdrp_cli.rl.presets import preset_for
     from tdrp_cli.rl.train import TrainConfig, train
 
-    name, base = preset_for(parse_env_spec(env), preset)
+    name, base = preset_for(parse_env_spec(env), preset, algo)
     overrides = {key: learner.get(key) for key, *_ in LEARNER_SETTINGS}
     for key, flag, kind, _ in LEARNER_SETTINGS:
         if kind is tuple and overrides[key] is not None:
@@ -60,7 +68,7 @@ def _train(
     config = TrainConfig(
         env=env,
         run_dir=output,
-        ppo=base.with_overrides(**overrides),
+        learner=base.with_overrides(**overrides),
         preset=name,
         timesteps=timesteps,
         seed=seed,

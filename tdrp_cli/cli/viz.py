@@ -19,8 +19,10 @@ def _label(path: Path, header: dict) -> str:
 def viz_command(
     paths: Annotated[list[Path], typer.Argument(help="Encoder files (.pt), then the dataset.", show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
-    landscape: Annotated[bool, typer.Option(help="Draw the distance landscape of a maze (needs --env).")] = False,
-    env: Annotated[str | None, typer.Option(help="The maze spec, for --landscape.")] = None,
+    landscape: Annotated[bool, typer.Option(help="Draw the distance landscape of a maze.")] = False,
+    env: Annotated[
+        str | None, typer.Option(help="The maze spec, for --landscape (default: the layout maze data records).")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes to draw in the embedding picture.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of t-SNE, PCA, k-means and episode choice.")] = 0,
     force: ForceOpt = False,
@@ -30,6 +32,7 @@ def viz_command(
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
     from tdrp_cli.envs import parse_env_spec
+    from tdrp_cli.eval.metrics import dataset_layout
     from tdrp_cli.eval.viz import embedding_figure, landscape_figure
 
     encoder_paths = [p for p in paths if p.suffix == ".pt"]
@@ -39,15 +42,16 @@ def viz_command(
     if output.suffix.lower() != ".png":
         raise OptionError(f"{output}: the figure is written as PNG; name it .png")
     check_new_output(output, force)
-    if landscape and not env:
-        raise OptionError("--landscape needs --env maze:<layout>")
     encoders = []
     for path in encoder_paths:
         model, header = load_encoder(path)
         encoders.append((_label(path, header), model))
     data = load_dataset(data_paths)
     if landscape:
-        figures = landscape_figure(encoders, data, parse_env_spec(env), output, seed)
+        maze = parse_env_spec(env) if env else dataset_layout(data)
+        if maze is None:
+            raise OptionError("--landscape needs --env maze:<layout>: the data records no maze layout")
+        figures = landscape_figure(encoders, data, maze, output, seed)
         print_json({"output": str(output), "figures": figures})
     else:
         embedding_figure(encoders, data, output, episodes, seed)

@@ -152,9 +152,21 @@ class StepLayout:
         )
 
 
+def _string_list(text: str) -> list[str]:
+    value = json.loads(text)
+    if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
+        raise ValueError(f"expected a JSON list of strings, got {text[:40]!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class DatasetMeta:
-    """The `tdrp.dataset` metadata record: what a shard holds and how it was made."""
+    """The `tdrp.dataset` metadata record: what a shard holds and how it was made.
+
+    The `maze_*` fields (maze data only) carry the layout itself, so ground truth needs nothing but
+    the data; they are optional and written only when set, and readers ignore keys they do not know,
+    so files with and without them are both format version 1.
+    """
 
     env_spec: str
     obs_dim: int
@@ -170,11 +182,15 @@ class DatasetMeta:
     tool_version: str = ""
     created: str = ""
     format_version: int = FORMAT_VERSION
+    maze_name: str | None = None  # the layout's name: built-in, generated (`random?seed=...`) or file
+    maze_rows: list[str] | None = None  # its ASCII rows: `#` wall, `.` free, `S` start, `G` goal
+    maze_ratio: float | None = None  # shortest path / straight line, start to goal (MazeLayout.path_ratio)
 
     def to_record(self) -> dict[str, str]:
         out = {}
         for key, value in asdict(self).items():
-            out[key] = json.dumps(value) if isinstance(value, list) else str(value)
+            if value is not None:
+                out[key] = json.dumps(value) if isinstance(value, list) else str(value)
         return out
 
     @classmethod
@@ -190,6 +206,8 @@ class DatasetMeta:
             "control_dt": float,
             "obs_names": json.loads,
             "action_names": json.loads,
+            "maze_rows": _string_list,
+            "maze_ratio": float,
         }
         values = {}
         for name in cls.__dataclass_fields__:

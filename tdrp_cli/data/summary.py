@@ -26,6 +26,7 @@ class DatasetSummary:
     dataset_ids: list[str]
     format_version: int
     bytes: int
+    maze_ratios: list[float]  # shortest path / straight line, start to goal, of each distinct maze layout
 
     @property
     def success_rate(self) -> float:
@@ -53,6 +54,7 @@ def summarize(paths: Sequence[str | Path]) -> DatasetSummary:
     def distinct(values) -> list:
         return list(dict.fromkeys(values))
 
+    layouts = {tuple(m.maze_rows): m.maze_ratio for m in metas if m.maze_rows and m.maze_ratio is not None}
     return DatasetSummary(
         shards=len(shards),
         episodes=len(lengths),
@@ -67,4 +69,5 @@ def summarize(paths: Sequence[str | Path]) -> DatasetSummary:
         dataset_ids=distinct(m.dataset_id for m in metas),
         format_version=metas[0].format_version,
         bytes=sum(p.stat().st_size for p in shards),
+        maze_ratios=list(layouts.values()),
     )

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +19,9 @@ import numpy as np
 from tdrp_cli.envs._imports import gymnasium_robotics
 from tdrp_cli.envs.spec import EnvSpec, parse_choice
 from tdrp_cli.errors import EnvSpecError
+
+if TYPE_CHECKING:
+    from tdrp_cli.envs.maze_generator import RandomMaze
 
 BUILTIN_LAYOUTS = ("umaze", "medium", "large", "detour")
 MAZE_OPTIONS = ("start",)
@@ -64,13 +67,18 @@ class MazeLayout:
 
     @classmethod
     def load(cls, name: str) -> MazeLayout:
-        """A built-in layout by name, or a layout file by path."""
+        """A built-in layout by name, a generated one (`random`, or a generated layout's name such
+        as `random?seed=3&rows=9&cols=9&loops=0.2`), or a layout file by path."""
+        if name == "random" or name.startswith("random?"):
+            from tdrp_cli.envs.maze_generator import RandomMaze
+
+            return cls.generated(RandomMaze.from_name(name))
         if name in BUILTIN_LAYOUTS:
             text = resources.files("tdrp_cli.envs.layouts").joinpath(f"{name}.txt").read_text()
             return cls.parse(name, text)
         path = Path(name)
         if not path.is_file():
-            raise EnvSpecError(f"unknown maze {name!r}: expected {', '.join(BUILTIN_LAYOUTS)} or a layout file")
+            raise EnvSpecError(f"unknown maze {name!r}: expected {', '.join(BUILTIN_LAYOUTS)}, random or a layout file")
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
@@ -80,6 +88,21 @@ class MazeLayout:
     @classmethod
     def parse(cls, name: str, text: str) -> MazeLayout:
         return cls(name, tuple(line.strip() for line in text.splitlines() if line.strip()))
+
+    @classmethod
+    def from_spec(cls, spec: EnvSpec) -> MazeLayout:
+        """The layout a maze spec names; `maze:random` takes its parameters from the options
+        (other options are left to the env)."""
+        if spec.name == "random":
+            from tdrp_cli.envs.maze_generator import RandomMaze
+
+            return cls.generated(RandomMaze.from_spec(spec))
+        return cls.load(spec.name)
+
+    @classmethod
+    def generated(cls, params: RandomMaze) -> MazeLayout:
+        """The layout `maze_generator.RandomMaze` parameters make, named by them."""
+        return cls(params.name, params.generate())
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -119,6 +142,13 @@ class MazeLayout:
                     dist[nxt] = dist[i, j] + 1
                     queue.append(nxt)
         return dist
+
+    @property
+    def path_ratio(self) -> float:
+        """Shortest path over straight line, in cells, from the first start cell (row-major) to the
+        goal, centre to centre: how far the straight line lies (1: not at all)."""
+        (i, j), (gi, gj) = self.start_cells[0], self.goal_cell
+        return float(self.cell_distances[i, j]) / float(np.hypot(i - gi, j - gj))
 
     def next_cell(self, cell: Cell) -> Cell:
         """The neighbour one step closer to the goal (the goal cell maps to itself)."""
@@ -177,13 +207,16 @@ class MazeStart(gym.Wrapper):
 
 def make_maze_env(spec: EnvSpec) -> tuple[gym.Env, MazeLayout]:
     """PointMaze on the spec's layout: fixed goal, sparse reward, success ends the episode."""
-    unknown = set(spec.options) - set(MAZE_OPTIONS)
+    valid = "start=fixed|random, max_steps=N, distractors=N"
+    allowed = set(MAZE_OPTIONS)
+    if spec.name == "random":
+        from tdrp_cli.envs.maze_generator import RANDOM_OPTIONS, usage
+
+        valid, allowed = f"{usage()}, {valid}", allowed | set(RANDOM_OPTIONS)
+    unknown = set(spec.options) - allowed
     if unknown:
-        raise EnvSpecError(
-            f"unknown maze option(s) {', '.join(sorted(unknown))} in {spec}; valid: "
-            "start=fixed|random, max_steps=N, distractors=N"
-        )
-    layout = MazeLayout.load(spec.name)
+        raise EnvSpecError(f"unknown maze option(s) {', '.join(sorted(unknown))} in {spec}; valid: {valid}")
+    layout = MazeLayout.from_spec(spec)
     start = parse_choice(spec, "start", ("fixed", "random"))
     gymnasium_robotics()
     from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv

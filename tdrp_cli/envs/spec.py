@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -10,7 +11,7 @@ from tdrp_cli.errors import EnvSpecError
 
 FAMILIES = ("maze", "robosuite", "gym")
 SPEC_HELP = (
-    "valid specs: maze[:umaze|medium|large|detour|<layout.txt>], robosuite:<Task>, gym:<id>; "
+    "valid specs: maze[:umaze|medium|large|detour|random|<layout.txt>], robosuite:<Task>, gym:<id>; "
     "options follow '?' joined by '&', e.g. maze:medium?start=random&distractors=16"
 )
 
@@ -61,8 +62,15 @@ def parse_env_spec(text: str) -> EnvSpec:
     return EnvSpec(family, name, options)
 
 
-def parse_int(spec: EnvSpec, key: str, default: int, minimum: int = 0) -> int:
-    """An integer option, checked against `minimum`."""
+def _check_range(spec: EnvSpec, key: str, value, minimum, maximum) -> None:
+    if maximum is not None and not minimum <= value <= maximum:
+        raise EnvSpecError(f"option {key}={value} in {spec} must be in {minimum}..{maximum}")
+    if value < minimum:
+        raise EnvSpecError(f"option {key}={value} in {spec} must be >= {minimum}")
+
+
+def parse_int(spec: EnvSpec, key: str, default: int, minimum: int = 0, maximum: int | None = None) -> int:
+    """An integer option, checked against `minimum` (and `maximum`, if given)."""
     raw = spec.options.get(key)
     if raw is None:
         return default
@@ -70,8 +78,22 @@ def parse_int(spec: EnvSpec, key: str, default: int, minimum: int = 0) -> int:
         value = int(raw)
     except ValueError:
         raise EnvSpecError(f"option {key}={raw!r} in {spec} is not an integer") from None
-    if value < minimum:
-        raise EnvSpecError(f"option {key}={value} in {spec} must be >= {minimum}")
+    _check_range(spec, key, value, minimum, maximum)
+    return value
+
+
+def parse_float(spec: EnvSpec, key: str, default: float, minimum: float, maximum: float | None = None) -> float:
+    """A finite number option, checked against `minimum` (and `maximum`, if given)."""
+    raw = spec.options.get(key)
+    if raw is None:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise EnvSpecError(f"option {key}={raw!r} in {spec} is not a finite number")
+    _check_range(spec, key, value, minimum, maximum)
     return value
 
 

@@ -53,10 +53,25 @@ def goal_centres(encoder: Encoder, data: Dataset, clusters: int = 10, seed: int 
     return make_goals(encoder, data, "final", clusters, seed).centres
 
 
-def maze_layout_for(spec: EnvSpec) -> MazeLayout:
-    if spec.family != "maze":
-        raise EnvSpecError(f"{spec}: ground-truth figures need a maze env")
-    return MazeLayout.load(spec.name)
+def maze_layout_for(maze: EnvSpec | MazeLayout) -> MazeLayout:
+    """The layout a maze spec names (generated ones included), or the layout itself."""
+    if isinstance(maze, MazeLayout):
+        return maze
+    if maze.family != "maze":
+        raise EnvSpecError(f"{maze}: ground-truth figures need a maze env")
+    return MazeLayout.from_spec(maze)
+
+
+def dataset_layout(data: Dataset) -> MazeLayout | None:
+    """The maze layout recorded in the data's metadata (None if it records none: not a maze, or
+    written before layouts were recorded). Shards of different layouts have no one ground truth."""
+    recorded = [tuple(m.maze_rows) if m.maze_rows else None for m in data.metas]
+    if all(rows is None for rows in recorded):
+        return None
+    if len(set(recorded)) > 1:
+        raise DatasetError("the shards record different maze layouts (or some none); pass --env for the ground truth")
+    meta = data.metas[0]
+    return MazeLayout.parse(meta.maze_name or meta.env_spec, "\n".join(meta.maze_rows))
 
 
 DISTRACTOR_DRAWS = 5
@@ -96,9 +111,10 @@ def maze_truth(
 
 
 def evaluate(
-    encoder: Encoder, data: Dataset, maze: EnvSpec | None = None, seed: int = 0, clusters: int = 10
+    encoder: Encoder, data: Dataset, maze: EnvSpec | MazeLayout | None = None, seed: int = 0, clusters: int = 10
 ) -> dict[str, float]:
-    """Every figure for `encoder` and for raw observations, as a flat dict for `--json`."""
+    """Every figure for `encoder` and for raw observations, as a flat dict for `--json`; the ground
+    truth on `maze` (a spec or a layout, e.g. `dataset_layout(data)`) if given."""
     if data.obs.shape[1] != encoder.config.obs_dim:
         raise DatasetError(
             f"the data has {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"

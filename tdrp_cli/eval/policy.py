@@ -10,7 +10,7 @@ import numpy as np
 
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
-from tdrp_cli.rollout import PPOPolicy, episode_seed, rollout
+from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ def evaluate_policy(
     if episodes < 1:
         raise OptionError(f"--episodes must be >= 1, got {episodes}")
     env = make_env(env_spec)
-    policy = PPOPolicy(policy_path, env)
+    policy = TrainedPolicy(policy_path, env)
     if on_start is not None:
         on_start()
     success, returns, lengths = [], [], []

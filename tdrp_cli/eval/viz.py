@@ -11,6 +11,7 @@ from sklearn.manifold import TSNE
 
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.model import Encoder
+from tdrp_cli.envs.maze import MazeLayout
 from tdrp_cli.envs.spec import EnvSpec
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid
 from tdrp_cli.eval.metrics import goal_centres, maze_layout_for, maze_truth, raw_view
@@ -52,12 +53,18 @@ def embedding_figure(
 
 
 def landscape_figure(
-    encoders: Sequence[Labelled], data: Dataset, maze: EnvSpec, path: Path, seed: int = 0, clusters: int = 10
+    encoders: Sequence[Labelled],
+    data: Dataset,
+    maze: EnvSpec | MazeLayout,
+    path: Path,
+    seed: int = 0,
+    clusters: int = 10,
 ) -> dict[str, dict[str, float]]:
-    """Distance to the goal (at rest) over the maze (zero velocity) for each encoder, raw
-    observations, plain x-y distance and the true shortest path; returns the figures shown in the
-    titles and the same figures for the distance to the goal set."""
-    grid = FreeSpaceGrid(maze_layout_for(maze))
+    """Distance to the goal (at rest) over the maze (a spec, or a layout such as the one the data
+    records) at zero velocity for each encoder, raw observations, plain x-y distance and the true
+    shortest path; returns the figures shown in the titles and the same for the goal set."""
+    layout = maze_layout_for(maze)
+    grid = FreeSpaceGrid(layout)
     panels, figures = [], {}
     for label, encoder in [*encoders, ("raw observations", raw_view(encoders[0][1]))]:
         centres = goal_centres(encoder, data, clusters, seed)
@@ -78,6 +85,7 @@ def landscape_figure(
         grid,
         panels,
         path,
-        suptitle=f"distance to the goal over {maze} (zero velocity); hatched: steepest descent misses the goal",
+        suptitle=f"distance to the goal over {maze if isinstance(maze, EnvSpec) else layout.name} (zero velocity); "
+        "hatched: steepest descent misses the goal",
     )
     return figures

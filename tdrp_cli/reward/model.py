@@ -151,4 +151,3 @@ class RewardModel:
             )
         except (KeyError, AttributeError, TypeError) as exc:
             raise ModelFileError(f"{path}: malformed reward model ({exc})") from None
-

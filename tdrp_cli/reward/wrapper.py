@@ -16,10 +16,16 @@ from tdrp_cli.reward.interface import Reward
 
 
 class ShapedReward(VecEnvWrapper):
-    """With `model=None` it only keeps the statistics, so shaped and raw runs log alike."""
+    """With `model=None` it only keeps the statistics, so shaped and raw runs log alike.
 
-    def __init__(self, venv: VecEnv, model: Reward | None = None):
+    `relabelled=True` hands the learner the raw reward (the shaped one still goes to `infos` and
+    the statistics): for an off-policy learner whose replay buffer shapes each sampled batch with
+    the current model (rl/replay.py), so no transition is stored shaped by a stale model.
+    """
+
+    def __init__(self, venv: VecEnv, model: Reward | None = None, relabelled: bool = False):
         super().__init__(venv)
+        self.relabelled = relabelled
         obs_dim = int(np.prod(venv.observation_space.shape))
         if model is not None and model.obs_dim != obs_dim:
             raise OptionError(
@@ -72,7 +78,7 @@ class ShapedReward(VecEnvWrapper):
                 self._raw[i] = self._shaped[i] = 0.0
                 self._length[i] = 0
         self._last_obs = obs
-        return obs, shaped.astype(np.float32), dones, infos
+        return obs, (rewards if self.relabelled else shaped).astype(np.float32), dones, infos
 
     def set_model(self, model: Reward | None) -> None:
         """Swap the reward model (online TDRP refits it while PPO trains)."""

@@ -13,7 +13,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from tdrp_cli.artifacts import atomic_output
-from tdrp_cli.rl.run_dir import CURVE_FIELDS, RunDir
+from tdrp_cli.rl.run_dir import CURVE_FIELDS, EPISODE_FIELDS, RunDir
 
 
 @dataclass(frozen=True)
@@ -27,26 +27,39 @@ class TrainProgress:
 
 
 class EpisodeStats(BaseCallback):
-    """Reads `infos[i]["tdrp_episode"]` (from `ShapedReward`) and reports at each rollout's end."""
+    """Reads `infos[i]["tdrp_episode"]` (from `ShapedReward`), logs every finished episode, and
+    reports a row of the learning curve at the first rollout end after every `every` env steps:
+    each rollout for PPO (`every` 1), about every thousand steps for SAC, whose rollouts are a step
+    long. A resumed run takes its episode count and its success window back from the episode log,
+    cut at the checkpoint it resumes from, so its curve goes on as if it had not stopped."""
 
     def __init__(
         self,
-        curve_path: Path,
+        run: RunDir,
         total: int,
         on_progress: Callable[[TrainProgress], None] | None = None,
         window: int = 100,
+        every: int = 1,
     ):
         super().__init__()
-        self.curve_path = curve_path
+        self.run = run
         self.total = total
         self.on_progress = on_progress
         self.recent: deque[dict] = deque(maxlen=window)
         self.episodes = 0
+        self.every = every
+        self.reported = False  # whether the last rollout end wrote a row
+        self._next = every
+        self._unlogged: list[list] = []
 
     def _on_training_start(self) -> None:
-        if not self.curve_path.exists():
-            with open(self.curve_path, "w", newline="") as stream:
-                csv.writer(stream).writerow(CURVE_FIELDS)
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+        _keep_rows_until(self.run.curve, CURVE_FIELDS, self.num_timesteps)
+        logged = _keep_rows_until(self.run.episode_log, EPISODE_FIELDS, self.num_timesteps)
+        self.episodes = len(logged)
+        self.recent.extend(
+            {"raw_return": r[1], "shaped_return": r[2], "length": int(r[3]), "success": bool(r[4])} for r in logged
+        )
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
@@ -54,6 +67,13 @@ class EpisodeStats(BaseCallback):
             if episode is not None:
                 self.recent.append(episode)
                 self.episodes += 1
+                self._unlogged.append(
+                    [
+                        self.num_timesteps,
+                        *(episode[k] for k in ("raw_return", "shaped_return", "length")),
+                        int(episode["success"]),
+                    ]
+                )
         return True
 
     def summary(self) -> dict[str, float]:
@@ -70,10 +90,26 @@ class EpisodeStats(BaseCallback):
         }
 
     def _on_rollout_end(self) -> None:
+        if self._unlogged:
+            with open(self.run.episode_log, "a", newline="") as stream:
+                csv.writer(stream).writerows(self._unlogged)
+            self._unlogged = []
+        self.reported = self.num_timesteps >= self._next
+        if self.reported:
+            while self._next <= self.num_timesteps:
+                self._next += self.every
+            self._write_row()
+
+    def _on_training_end(self) -> None:
+        """A last row at the final step, unless the last rollout wrote it (PPO's always does)."""
+        if not self.reported:
+            self._write_row()
+
+    def _write_row(self) -> None:
         stats = self.summary()
         for key, value in stats.items():
             self.logger.record(f"tdrp/{key}", value)
-        with open(self.curve_path, "a", newline="") as stream:
+        with open(self.run.curve, "a", newline="") as stream:
             csv.writer(stream).writerow([self.num_timesteps, self.episodes, *(stats[k] for k in CURVE_FIELDS[2:])])
         if self.on_progress is not None:
             self.on_progress(
@@ -86,6 +122,26 @@ class EpisodeStats(BaseCallback):
                     stats["shaped_return"],
                 )
             )
+
+
+def _keep_rows_until(path: Path, fields: list[str], timesteps: int) -> list[list[float]]:
+    """The rows of a log (first column: env steps) up to `timesteps`; later ones, written after the
+    checkpoint a run resumes from, are cut. A missing log is started with its header."""
+    if not path.exists():
+        with open(path, "w", newline="") as stream:
+            csv.writer(stream).writerow(fields)
+        return []
+    with open(path, newline="") as stream:
+        rows = [[float(v) for v in row] for row in list(csv.reader(stream))[1:] if row]
+    kept = [row for row in rows if row[0] <= timesteps]
+    if len(kept) < len(rows):
+        with atomic_output(path) as tmp, open(tmp, "w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(fields)
+            writer.writerows(
+                [int(v) if k in (0, 1) and v.is_integer() else v for k, v in enumerate(row)] for row in kept
+            )
+    return kept
 
 
 class BestPolicy(BaseCallback):
@@ -106,7 +162,7 @@ class BestPolicy(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         recent = self.stats.recent
-        if len(recent) < (recent.maxlen or 0):
+        if not self.stats.reported or len(recent) < (recent.maxlen or 0):
             return
         rate = self.stats.summary()["success_rate"]
         if rate > self.best["success_rate"]:
@@ -121,8 +177,26 @@ def save_atomically(model, path: Path) -> None:
         model.save(tmp)  # SB3 keeps a given suffix
 
 
+def save_checkpoint(model, run: RunDir) -> Path:
+    """The learner at its step count, and for an off-policy learner its replay buffer first (as
+    plain arrays): a checkpoint counts only once both are complete, and older buffers go."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    steps = int(model.num_timesteps)
+    if isinstance(model, OffPolicyAlgorithm):
+        from tdrp_cli.rl.replay import save_buffer
+
+        save_buffer(model.replay_buffer, run.replay(steps))
+    path = run.checkpoint(steps)
+    save_atomically(model, path)
+    for old in run.checkpoints.glob(f"*{run.REPLAY_SUFFIX}"):
+        if old != run.replay(steps):
+            old.unlink(missing_ok=True)
+    return path
+
+
 class Checkpoints(BaseCallback):
-    """Every `every` env steps, a checkpoint of the run (RunDir.checkpoint), written atomically."""
+    """Every `every` env steps, a checkpoint of the run (`save_checkpoint`), written atomically."""
 
     def __init__(self, run: RunDir, every: int):
         super().__init__()
@@ -135,7 +209,21 @@ class Checkpoints(BaseCallback):
         self._next = (self.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            save_atomically(self.model, self.run.checkpoint(self.num_timesteps))
-            self._next += self.every
+        if not self._off_policy():
+            self._maybe_save()
         return True
+
+    def _on_rollout_end(self) -> None:
+        if self._off_policy():  # after the step's transition is stored, so the buffer holds it
+            self._maybe_save()
+
+    def _off_policy(self) -> bool:
+        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+        return isinstance(self.model, OffPolicyAlgorithm)
+
+    def _maybe_save(self) -> None:
+        if self.num_timesteps >= self._next:
+            save_checkpoint(self.model, self.run)
+            while self._next <= self.num_timesteps:
+                self._next += self.every

@@ -37,7 +37,7 @@ from tdrp_cli.rl.run_dir import RunDir
 @dataclass(frozen=True)
 class OnlineOptions:
     step: int = DEFAULT_STEP  # the encoder's step when it starts fresh
-    update_every: int = 4  # PPO rollouts between encoder updates
+    update_every: int = 4  # learning-curve rows between encoder updates (a PPO rollout is one row)
     epochs: int = 1  # passes over the recent episodes per update
     buffer: int = 400  # recent episodes kept
     goal_states: int = 2000  # newest successful final states kept
@@ -78,8 +78,12 @@ class OnlineTDRP(BaseCallback):
         options: dict | None = None,
         seed: int = 0,
         logged: EpisodeStates | None = None,
+        stats=None,
     ):
+        """`stats`: the run's EpisodeStats; updates come every `update_every` of its rows (each
+        PPO rollout is a row; SAC's rows come every thousand steps). None: every rollout counts."""
         super().__init__()
+        self.stats = stats
         self.env = env
         self.options = OnlineOptions.from_dict(options or {})
         self.seed = seed
@@ -115,6 +119,8 @@ class OnlineTDRP(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
+        if self.stats is not None and not self.stats.reported:
+            return
         self.rollouts += 1
         if self.rollouts % self.options.update_every or not self.episodes:
             return

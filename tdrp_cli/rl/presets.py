@@ -1,6 +1,9 @@
-"""PPO hyper-parameters per env family: the paper's Table 3 for robosuite, a measured one for the
-maze. Every value is a `tdrp train` option: the flag and help of each live on its field here, and
-the command builds its options from them (nothing restated by hand)."""
+"""The learners `tdrp train` runs and their hyper-parameters per env family.
+
+PPO (the paper): Table 3 for robosuite, a measured preset for the maze. SAC (the authors' code,
+robosuite's own benchmark): SB3's defaults, and robosuite's benchmark settings for robosuite.
+Every value is a `tdrp train` option: the flag and help of each live on its field here, and the
+command builds its options from them (nothing restated by hand)."""
 
 from __future__ import annotations
 
@@ -15,8 +18,36 @@ def setting(default, flag: str, help: str):
     return field(default=default, metadata={"flag": flag, "help": help})
 
 
+class LearnerPreset:
+    """What every learner's preset does: overrides from the command line, checks, a record."""
+
+    algo = ""
+
+    def with_overrides(self, **values):
+        given = {k: v for k, v in values.items() if v is not None}
+        unknown = set(given) - set(asdict(self))
+        if unknown:
+            flags = ", ".join(sorted(flag_of(name) for name in unknown))
+            raise OptionError(f"{flags}: not a setting of --algo {self.algo}")
+        preset = replace(self, **given)
+        preset.check()
+        return preset
+
+    def check(self) -> None:
+        for ok, message in self.rules():
+            if not ok:
+                raise OptionError(message)
+
+    def rules(self) -> list[tuple[bool, str]]:
+        return []
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "net_arch": list(self.net_arch)}
+
+
 @dataclass(frozen=True)
-class PPOPreset:
+class PPOPreset(LearnerPreset):
+    algo = "ppo"
     num_envs: int = setting(8, "--num-envs", "Parallel envs (SubprocVecEnv).")
     n_steps: int = setting(32, "--n-steps", "Rollout steps per env.")
     learning_rate: float = setting(1e-4, "--lr", "Learning rate.")
@@ -29,17 +60,8 @@ class PPOPreset:
     clip_range: float = setting(0.2, "--clip-range", "PPO clip range.")
     net_arch: tuple[int, ...] = setting((256, 128, 64), "--net-arch", "Policy and value MLP sizes, e.g. 256,128,64.")
 
-    def with_overrides(self, **values) -> PPOPreset:
-        given = {k: v for k, v in values.items() if v is not None}
-        unknown = set(given) - set(asdict(self))
-        if unknown:
-            raise OptionError(f"unknown PPO setting(s): {', '.join(sorted(unknown))}")
-        preset = replace(self, **given)
-        preset.check()
-        return preset
-
-    def check(self) -> None:
-        rules = [
+    def rules(self) -> list[tuple[bool, str]]:
+        return [
             (self.n_steps >= 1, "--n-steps must be >= 1"),
             (self.learning_rate > 0, "--lr must be > 0"),
             (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
@@ -47,12 +69,13 @@ class PPOPreset:
             (self.n_epochs >= 1, "--n-epochs must be >= 1"),
             (self.num_envs >= 1, "--num-envs must be >= 1"),
             (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
+            (self.clip_range > 0, "--clip-range must be > 0"),
+            (0 <= self.gae_lambda <= 1, "--gae-lambda must be in [0, 1]"),
+            (self.ent_coef >= 0, "--ent-coef must be >= 0"),
         ]
-        for ok, message in rules:
-            if not ok:
-                raise OptionError(message)
 
-    def ppo_kwargs(self) -> dict:
+    def kwargs(self) -> dict:
+        """What SB3's PPO is given."""
         return {
             "n_steps": self.n_steps,
             "learning_rate": self.learning_rate,
@@ -66,27 +89,120 @@ class PPOPreset:
             "policy_kwargs": {"net_arch": {"pi": list(self.net_arch), "vf": list(self.net_arch)}},
         }
 
-    def to_dict(self) -> dict:
-        return {**asdict(self), "net_arch": list(self.net_arch)}
+    @property
+    def rollout_steps(self) -> int:
+        """Env steps between two updates of the policy."""
+        return self.n_steps * self.num_envs
 
 
-def settings(preset_class: type = PPOPreset) -> list[tuple[str, str, type, str]]:
-    """(field name, flag, type, help) of every command-line setting of a preset class."""
-    hints = {"int": int, "float": float, "tuple[int, ...]": tuple}
-    return [(f.name, f.metadata["flag"], hints[f.type], f.metadata["help"]) for f in fields(preset_class)]
+@dataclass(frozen=True)
+class SACPreset(LearnerPreset):
+    algo = "sac"
+    num_envs: int = setting(1, "--num-envs", "Parallel envs (SubprocVecEnv).")
+    learning_rate: float = setting(3e-4, "--lr", "Learning rate.")
+    gamma: float = setting(0.99, "--gamma", "Discount.")
+    batch_size: int = setting(256, "--batch-size", "Minibatch size.")
+    buffer_size: int = setting(1_000_000, "--buffer-size", "Replay buffer capacity (transitions).")
+    learning_starts: int = setting(1000, "--learning-starts", "Env steps of random actions before learning.")
+    tau: float = setting(0.005, "--tau", "Target network update rate.")
+    train_freq: int = setting(1, "--train-freq", "Env steps (per env) between updates.")
+    gradient_steps: int = setting(1, "--gradient-steps", "Gradient steps per update.")
+    sac_ent_coef: str = setting("auto", "--sac-ent-coef", "Entropy weight: auto (learned), auto_0.1, or a number.")
+    net_arch: tuple[int, ...] = setting((256, 256), "--net-arch", "Policy and value MLP sizes, e.g. 256,128,64.")
+
+    def rules(self) -> list[tuple[bool, str]]:
+        return [
+            (self.num_envs >= 1, "--num-envs must be >= 1"),
+            (self.learning_rate > 0, "--lr must be > 0"),
+            (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
+            (self.batch_size >= 1, "--batch-size must be >= 1"),
+            (self.buffer_size >= 1, "--buffer-size must be >= 1"),
+            (self.learning_starts >= 0, "--learning-starts must be >= 0"),
+            (0 < self.tau <= 1, "--tau must be in (0, 1]"),
+            (self.train_freq >= 1, "--train-freq must be >= 1"),
+            (self.gradient_steps >= 1, "--gradient-steps must be >= 1"),
+            (_entropy_ok(self.sac_ent_coef), "--sac-ent-coef must be auto, auto_<number> or a number > 0"),
+            (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
+        ]
+
+    def kwargs(self) -> dict:
+        """What SB3's SAC is given."""
+        entropy = self.sac_ent_coef if self.sac_ent_coef.startswith("auto") else float(self.sac_ent_coef)
+        return {
+            "learning_rate": self.learning_rate,
+            "gamma": self.gamma,
+            "batch_size": self.batch_size,
+            "buffer_size": self.buffer_size,
+            "learning_starts": self.learning_starts,
+            "tau": self.tau,
+            "train_freq": self.train_freq,
+            "gradient_steps": self.gradient_steps,
+            "ent_coef": entropy,
+            "policy_kwargs": {"net_arch": list(self.net_arch)},
+        }
+
+    @property
+    def rollout_steps(self) -> int:
+        return self.train_freq * self.num_envs
 
 
+def _entropy_ok(text: str) -> bool:
+    number = text[len("auto_") :] if text.startswith("auto_") else None if text == "auto" else text
+    if number is None:
+        return True
+    try:
+        return float(number) > 0
+    except ValueError:
+        return False
+
+
+def flag_of(name: str) -> str:
+    """The command-line flag of a setting, whichever learner has it."""
+    for preset_class in LEARNERS.values():
+        for f in fields(preset_class):
+            if f.name == name:
+                return f.metadata["flag"]
+    return name
+
+
+def settings() -> list[tuple[str, str, type, str]]:
+    """(field name, flag, type, help) of every command-line setting of every learner, each once."""
+    hints = {"int": int, "float": float, "str": str, "tuple[int, ...]": tuple}
+    owners: dict[str, list[str]] = {}
+    seen: dict[str, tuple[str, str, type, str]] = {}
+    for algo, preset_class in LEARNERS.items():
+        for f in fields(preset_class):
+            owners.setdefault(f.name, []).append(algo.upper())
+            seen.setdefault(f.name, (f.name, f.metadata["flag"], hints[f.type], f.metadata["help"]))
+    return [
+        (name, flag, kind, text if len(owners[name]) == len(LEARNERS) else f"{text} [{', '.join(owners[name])}]")
+        for name, flag, kind, text in seen.values()
+    ]
+
+
+LEARNERS = {"ppo": PPOPreset, "sac": SACPreset}
 PAPER = PPOPreset()  # Table 3 (robosuite)
 # Measured on maze:medium (see bench/bench_shaping.py): Table 3 but a larger learning rate and
 # rollouts, and the default value-loss weight; the point mass needs far fewer samples than an arm.
 MAZE = PPOPreset(n_steps=64, learning_rate=3e-4, vf_coef=0.5)
-PRESETS = {"paper": PAPER, "maze": MAZE}
+# SB3's defaults but learning after 1,000 random steps (SB3: 100) and one env.
+SAC_DEFAULT = SACPreset()
+# robosuite's benchmark (rlkit SAC): batch 128, 1 gradient step per env step, 256-256 nets.
+SAC_ROBOSUITE = SACPreset(batch_size=128, learning_starts=3300)
+PRESETS: dict[str, dict[str, LearnerPreset]] = {
+    "ppo": {"paper": PAPER, "maze": MAZE},
+    "sac": {"sb3": SAC_DEFAULT, "robosuite": SAC_ROBOSUITE},
+}
+FAMILY_PRESETS = {"ppo": {"maze": "maze"}, "sac": {"robosuite": "robosuite"}}
+DEFAULT_PRESET = {"ppo": "paper", "sac": "sb3"}
 
 
-def preset_for(spec: EnvSpec, name: str | None = None) -> tuple[str, PPOPreset]:
-    """The named preset, or the env family's default one."""
+def preset_for(spec: EnvSpec, name: str | None = None, algo: str = "ppo") -> tuple[str, LearnerPreset]:
+    """The named preset of a learner, or the env family's default one."""
+    if algo not in LEARNERS:
+        raise OptionError(f"--algo {algo!r}: expected {', '.join(LEARNERS)}")
     if name is None:
-        name = "maze" if spec.family == "maze" else "paper"
-    if name not in PRESETS:
-        raise OptionError(f"unknown PPO preset {name!r}: expected {', '.join(PRESETS)}")
-    return name, PRESETS[name]
+        name = FAMILY_PRESETS[algo].get(spec.family, DEFAULT_PRESET[algo])
+    if name not in PRESETS[algo]:
+        raise OptionError(f"unknown {algo.upper()} preset {name!r}: expected {', '.join(PRESETS[algo])}")
+    return name, PRESETS[algo][name]

@@ -17,8 +17,9 @@ import numpy as np
 from tdrp_cli.artifacts import write_text_atomically
 from tdrp_cli.errors import OptionError
 
-_CHECKPOINT = re.compile(r"ppo_(\d+)_steps\.zip$")
+_CHECKPOINT = re.compile(r"^(ppo|sac)_(\d+)_steps\.zip$")
 CURVE_FIELDS = ["timesteps", "episodes", "success_rate", "raw_return", "shaped_return", "length"]
+EPISODE_FIELDS = ["timesteps", "raw_return", "shaped_return", "length", "success"]
 
 
 def read_curve(path: Path) -> dict[str, np.ndarray]:
@@ -31,6 +32,9 @@ def read_curve(path: Path) -> dict[str, np.ndarray]:
 @dataclass(frozen=True)
 class RunDir:
     path: Path
+    algo: str = "ppo"  # the learner, which names the checkpoints
+
+    REPLAY_SUFFIX = ".replay.npz"
 
     # what a run leaves behind
     @property
@@ -55,7 +59,11 @@ class RunDir:
         return self.path / "checkpoints"
 
     def checkpoint(self, timesteps: int) -> Path:
-        return self.checkpoints / f"ppo_{timesteps}_steps.zip"
+        return self.checkpoints / f"{self.algo}_{timesteps}_steps.zip"
+
+    def replay(self, timesteps: int) -> Path:
+        """An off-policy checkpoint's replay buffer, as plain arrays (rl/replay.py)."""
+        return self.checkpoints / f"{self.algo}_{timesteps}_steps{self.REPLAY_SUFFIX}"
 
     @property
     def policy(self) -> Path:
@@ -75,6 +83,11 @@ class RunDir:
     def curve(self) -> Path:
         """Success rate, raw and shaped return per rollout (tdrp's own learning curve)."""
         return self.path / "curve.csv"
+
+    @property
+    def episode_log(self) -> Path:
+        """Every finished episode: the env step it ended at, raw and shaped return, length, success."""
+        return self.path / "episodes.csv"
 
     @property
     def progress(self) -> Path:
@@ -103,9 +116,12 @@ class RunDir:
         return self.summary.is_file() and not json.loads(self.summary.read_text()).get("interrupted", False)
 
     def latest_checkpoint(self) -> Path | None:
-        found = [
-            (int(m.group(1)), p) for p in self.checkpoints.glob("ppo_*_steps.zip") if (m := _CHECKPOINT.search(p.name))
-        ]
+        """The newest complete checkpoint of this run's learner (for SAC: with its replay buffer)."""
+        found = []
+        for p in self.checkpoints.glob(f"{self.algo}_*_steps.zip"):
+            m = _CHECKPOINT.match(p.name)
+            if m and m.group(1) == self.algo and (self.algo != "sac" or self.replay(int(m.group(2))).is_file()):
+                found.append((int(m.group(2)), p))
         return max(found)[1] if found else None
 
     def require_curve(self) -> Path:

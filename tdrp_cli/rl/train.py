@@ -1,4 +1,4 @@
-"""`tdrp train`: PPO (stable-baselines3) on an env spec, with or without a shaped reward.
+"""`tdrp train`: PPO or SAC (stable-baselines3) on an env spec, with or without a shaped reward.
 
 A run directory (rl/run_dir.py) holds everything about the run: the resolved config, the command,
 the versions, periodic checkpoints, the final policy (plain `PPO.load` reads it), SB3's progress
@@ -25,16 +25,20 @@ from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.errors import OptionError, PolicyError
 from tdrp_cli.reward.interface import Reward, check_discount
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.callbacks import BestPolicy, Checkpoints, EpisodeStats, TrainProgress, save_atomically
-from tdrp_cli.rl.presets import PPOPreset
+from tdrp_cli.rl.callbacks import BestPolicy, Checkpoints, EpisodeStats, TrainProgress, save_atomically, save_checkpoint
+from tdrp_cli.rl.presets import LearnerPreset
 from tdrp_cli.rl.run_dir import RunDir
+
+# SAC's rollouts are `train_freq` steps long: a row of the learning curve (and a check of the best
+# policy, and a count towards online updates) every this many env steps instead.
+OFF_POLICY_ROW_STEPS = 1000
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     env: str
     run_dir: Path
-    ppo: PPOPreset
+    learner: LearnerPreset  # PPOPreset or SACPreset: its `algo` says which learner runs
     preset: str
     timesteps: int = 300_000
     seed: int = 0
@@ -65,8 +69,9 @@ class TrainConfig:
         return {
             "env": self.env,
             "run_dir": str(self.run_dir),
+            "algo": self.algo,
             "preset": self.preset,
-            "ppo": self.ppo.to_dict(),
+            "learner": self.learner.to_dict(),
             "timesteps": self.timesteps,
             "seed": self.seed,
             "reward_model": str(self.reward_model) if self.reward_model else None,
@@ -78,13 +83,23 @@ class TrainConfig:
         }
 
     @property
+    def algo(self) -> str:
+        return self.learner.algo
+
+    @property
+    def row_steps(self) -> int:
+        """Env steps between rows of the learning curve: every PPO rollout makes one (1: each
+        rollout end); SAC's are `train_freq` steps long, so a row about every thousand steps."""
+        return 1 if self.algo == "ppo" else max(self.learner.rollout_steps, OFF_POLICY_ROW_STEPS)
+
+    @property
     def vec_env_kind(self) -> str:
         """SubprocVecEnv pays a pipe round trip per step: worth it for robosuite (about 7 ms a step),
         not for the maze (0.1 ms a step; measured 4,700 env steps/s in one process against 1,500 over
         8 processes on 2 cores)."""
         if self.vec_env != "auto":
             return self.vec_env
-        return "dummy" if parse_env_spec(self.env).family == "maze" or self.ppo.num_envs == 1 else "subproc"
+        return "dummy" if parse_env_spec(self.env).family == "maze" or self.learner.num_envs == 1 else "subproc"
 
 
 @dataclass(frozen=True)
@@ -146,13 +161,13 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
                 f"{where}: the reward model takes {reward.obs_dim}-d observations (made on "
                 f"{reward.env_spec}), {config.env} gives {obs_dim}-d ones"
             )
-        check_discount(reward, config.ppo.gamma, str(where))
+        check_discount(reward, config.learner.gamma, str(where))
     logged = None
     if config.online:
         from tdrp_cli.rl.online import OnlineOptions, logged_episodes
 
         logged = logged_episodes(OnlineOptions.from_dict(config.online_options).data, obs_dim)
-    run = RunDir(config.run_dir)
+    run = RunDir(config.run_dir, config.algo)
     if config.resume:
         if not run.is_run():
             raise OptionError(f"{run.path}: holds no run to resume (no {run.config.name})")
@@ -165,12 +180,12 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
 
 def _write_records(config: TrainConfig, run: RunDir, reward: Reward | None) -> None:
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    # what PPO was given, after the preset's caps (batch_size <= n_steps * num_envs)
-    used = {k: v for k, v in config.ppo.ppo_kwargs().items() if k != "policy_kwargs"}
+    # what the learner was given, after the preset's caps (PPO: batch_size <= n_steps * num_envs)
+    used = {k: v for k, v in config.learner.kwargs().items() if k != "policy_kwargs"}
     header = None if reward is None else {"path": str(config.reward_model) if config.reward_model else None}
     if reward is not None:
         header.update(reward.describe())
-    resolved = {**config.to_dict(), "ppo_used": used, "reward": header, "started": stamp}
+    resolved = {**config.to_dict(), "learner_used": used, "reward": header, "started": stamp}
     run.write_json(run.resume_config(stamp) if config.resume else run.config, resolved)
     with open(run.command, "a") as stream:
         stream.write(shlex.join(["tdrp", *sys.argv[1:]]) + "\n")
@@ -182,24 +197,64 @@ def _vec_env(config: TrainConfig):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     cls = SubprocVecEnv if config.vec_env_kind == "subproc" else DummyVecEnv
-    return make_vec_env(partial(make_env, config.env), n_envs=config.ppo.num_envs, seed=config.seed, vec_env_cls=cls)
+    return make_vec_env(
+        partial(make_env, config.env), n_envs=config.learner.num_envs, seed=config.seed, vec_env_cls=cls
+    )
+
+
+def _resumed(config: TrainConfig, run: RunDir, env):
+    """The learner of the newest complete checkpoint; SAC with its replay buffer restored."""
+    from tdrp_cli.policy_file import load_policy
+
+    checkpoint = run.latest_checkpoint()
+    if checkpoint is None:
+        raise OptionError(f"{run.path}: no checkpoint to resume from")
+    if config.algo == "ppo":
+        model = load_policy(checkpoint, env, "ppo")
+        model.set_env(env)
+        return model
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    from tdrp_cli.rl.replay import ShapedReplayBuffer, load_buffer
+
+    own = {
+        "replay_buffer_class": ShapedReplayBuffer,
+        "train_freq": TrainFreq(config.learner.train_freq, TrainFrequencyUnit.STEP),
+    }
+    model = load_policy(checkpoint, env, "sac", own)
+    model.set_env(env)
+    load_buffer(model.replay_buffer, run.replay(int(model.num_timesteps)))
+    return model
+
+
+def _new(config: TrainConfig, env):
+    from stable_baselines3 import PPO, SAC
+
+    if config.algo == "ppo":
+        return PPO("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0, **config.learner.kwargs())
+    from tdrp_cli.rl.replay import ShapedReplayBuffer
+
+    return SAC(
+        "MlpPolicy",
+        env,
+        seed=config.seed,
+        device="cpu",
+        verbose=0,
+        replay_buffer_class=ShapedReplayBuffer,
+        **config.learner.kwargs(),
+    )
 
 
 def _model(config: TrainConfig, run: RunDir, env):
-    from stable_baselines3 import PPO
+    from tdrp_cli.policy_file import load_policy
 
-    from tdrp_cli.policy_file import load_ppo
-
+    model = _resumed(config, run, env) if config.resume else _new(config, env)
+    if config.algo == "sac":  # the buffer shapes each sampled batch with the env's current reward model
+        model.replay_buffer.reward_source = lambda: env.model
     if config.resume:
-        checkpoint = run.latest_checkpoint()
-        if checkpoint is None:
-            raise OptionError(f"{run.path}: no checkpoint to resume from")
-        model = load_ppo(checkpoint, env)
-        model.set_env(env)
         return model
-    model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0, **config.ppo.ppo_kwargs())
     if config.init_policy is not None:  # skill chaining: the previous skill's weights, this run's settings
-        previous = load_ppo(config.init_policy, env)
+        previous = load_policy(config.init_policy, env, config.algo)
         try:
             model.policy.load_state_dict(previous.policy.state_dict())
         except RuntimeError as exc:
@@ -230,8 +285,8 @@ def _build(
 
     from tdrp_cli.reward.wrapper import ShapedReward
 
-    run = RunDir(config.run_dir)
-    env = ShapedReward(_vec_env(config), inputs.reward)
+    run = RunDir(config.run_dir, config.algo)
+    env = ShapedReward(_vec_env(config), inputs.reward, relabelled=config.algo == "sac")
     try:
         model = _model(config, run, env)
     except BaseException:
@@ -243,13 +298,13 @@ def _build(
     if config.resume and run.progress.exists():  # SB3 rewrites it; keep the old rows
         run.progress.rename(run.progress_before(done_steps))
     model.set_logger(configure(str(run.path), ["csv", "tensorboard"]))
-    stats = EpisodeStats(run.curve, config.timesteps, on_progress)
+    stats = EpisodeStats(run, config.timesteps, on_progress, every=config.row_steps)
     keeper = BestPolicy(stats, run)
     callbacks = [stats, keeper, Checkpoints(run, config.checkpoint_every)]
     if config.online:
         from tdrp_cli.rl.online import OnlineTDRP
 
-        callbacks.append(OnlineTDRP(env, inputs.reward, config.online_options, seed=config.seed, logged=inputs.logged))
+        callbacks.append(OnlineTDRP(env, inputs.reward, config.online_options, config.seed, inputs.logged, stats))
     return _Session(run, env, model, stats, keeper, callbacks), max(config.timesteps - done_steps, 0)
 
 
@@ -267,7 +322,7 @@ def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[bool
         )
     except KeyboardInterrupt:
         interrupted = True
-        save_atomically(model, session.run.checkpoint(model.num_timesteps))
+        save_checkpoint(model, session.run)
     finally:
         session.env.close()
     return interrupted, time.perf_counter() - started
@@ -305,7 +360,7 @@ def train(
     on_start: Callable[[], None] | None = None,
     reward: Reward | None = None,
 ) -> TrainSummary:
-    """Run PPO as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
+    """Run the learner as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
 
     `reward` passes a `Reward` object instead of `config.reward_model` (benchmarks use it for
     distances that are not encoders, such as a maze's true shortest path).

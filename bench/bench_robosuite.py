@@ -1,0 +1,327 @@
+"""robosuite, the paper's own domain: does a reward model from `tdrp shape` make a manipulation task
+learn faster than its sparse reward? (The paper's Figure 4, on this machine.)
+
+Per task: expert demonstrations recorded by `collect` (the scripted expert), the default encoder
+(qrl, step 25) fitted on them, its goal set, and a reward model (lambda from the paper's Table 2
+where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a `train` run:
+
+- SAC with the sparse reward, with the reward model, and with robosuite's hand-written dense reward
+  (`reward_shaping=True`): a reward learned from demos against one written by hand;
+- PPO (the paper's Table 3 preset) with the sparse reward and with the reward model;
+- SAC with a reward model from the paper's loss (`--method tdrp`), one seed.
+
+Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
+then the mean), env steps to the first success and to 50%, deterministic evaluation of the best
+and of the final policy, env steps/s and SAC's gradient updates/s. Every demo set, encoder, run
+and evaluation is cached (bench.lib.cache, keyed by its configuration; `$TDRP_BENCH_CACHE` moves
+the cache), so an interrupted bench resumes where it stopped and `--parts report` rewrites the
+report alone, from whatever has finished. `--smoke` runs everything tiny: it checks the code
+paths, not the method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench.lib.cache import cache_root, collected, fitted, run_key, trained  # noqa: E402
+from bench.lib.curves import at, on_grid  # noqa: E402
+from tdrp_cli.data.reader import load_dataset  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
+from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
+from tdrp_cli.goals import make_goals  # noqa: E402
+from tdrp_cli.reward.model import RewardModel  # noqa: E402
+from tdrp_cli.reward.presets import TABLE_2, start_scaled_lambda  # noqa: E402
+from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, LearnerPreset  # noqa: E402
+from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
+from tdrp_cli.rl.train import TrainConfig, versions  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+TASKS = ("Door", "Lift")
+
+
+@dataclass(frozen=True)
+class Arm:
+    key: str  # cache prefix and report id
+    label: str
+    algo: str  # ppo | sac
+    reward: str  # sparse | model | dense | model-tdrp
+    seeds: int | None = None  # None: the task's seeds
+
+
+ARMS = (
+    Arm("sac-model", "SAC, reward model (qrl)", "sac", "model"),
+    Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
+    Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
+    Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
+    Arm("ppo-sparse", "PPO (Table 3), sparse reward", "ppo", "sparse"),
+    Arm("sac-model-tdrp", "SAC, reward model (paper's loss)", "sac", "model-tdrp", seeds=1),
+)
+
+
+@dataclass(frozen=True)
+class Scale:
+    steps: int = 300_000
+    demos: int = 100
+    seeds: dict | None = None  # task -> seeds
+    eval_episodes: int = 20
+    checkpoint_every: int = 25_000
+    max_steps: int | None = None  # None: the env's horizon (500)
+    fit_epochs: int | None = None  # None: the method's default
+    sac: LearnerPreset = SAC_ROBOSUITE
+    ppo: LearnerPreset = PAPER
+
+    def seeds_of(self, task: str, arm: Arm) -> int:
+        return arm.seeds or (self.seeds or {"Door": 3}).get(task, 1)
+
+    @classmethod
+    def smoke(cls) -> Scale:
+        return cls(
+            steps=300,
+            demos=2,
+            seeds={"Door": 1, "Lift": 1},
+            eval_episodes=1,
+            checkpoint_every=150,
+            max_steps=150,  # the Door expert needs about 140 steps
+            fit_epochs=2,
+            sac=SAC_ROBOSUITE.with_overrides(learning_starts=100, batch_size=16, buffer_size=2000, net_arch=(16,)),
+            ppo=PAPER.with_overrides(num_envs=2, n_steps=32, batch_size=32, n_epochs=1, net_arch=(16,)),
+        )
+
+
+def env_of(task: str, scale: Scale, dense: bool = False) -> str:
+    options = [f"max_steps={scale.max_steps}"] if scale.max_steps else []
+    options += ["reward_shaping=True"] if dense else []
+    return f"robosuite:{task}" + ("?" + "&".join(options) if options else "")
+
+
+def reward_models(root: Path, task: str, scale: Scale) -> dict[str, RewardModel]:
+    """The task's reward models by encoder method, made as `fit-encoder`, `goals`, `shape` make them."""
+    demos = collected(root, f"{task}-expert", env_of(task, scale), "expert", scale.demos, seed=0)
+    data = load_dataset(demos)
+    models = {}
+    for method in ("qrl", "tdrp"):
+        encoder, _ = fitted(root, f"{task}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
+        goals = make_goals(encoder, data)
+        if task in TABLE_2:  # the paper's lambda
+            model = RewardModel.from_goals(encoder, goals, preset=task, env_spec=env_of(task, scale), step=25)
+        else:  # no Table 2 entry: the maze's rule, lambda * d(s_0) = 0.5
+            lam = start_scaled_lambda(goals.start_distance)
+            model = RewardModel.from_goals(encoder, goals, lam=lam, env_spec=env_of(task, scale), step=25)
+        models[method] = model
+    return models
+
+
+def run_config(task: str, arm: Arm, seed: int, scale: Scale) -> dict:
+    learner = scale.sac if arm.algo == "sac" else scale.ppo
+    return {
+        "env": env_of(task, scale, dense=arm.reward == "dense"),
+        "learner": learner,
+        "preset": "robosuite" if arm.algo == "sac" else "paper",
+        "timesteps": scale.steps,
+        "seed": seed,
+        "checkpoint_every": scale.checkpoint_every,
+        "vec_env": "dummy",  # one process: the other core is someone else's
+    }
+
+
+def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
+    return {"model": models.get("qrl"), "model-tdrp": models.get("tdrp")}.get(arm.reward)
+
+
+def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> None:
+    """Every run, seed-major (seed 0 of every arm first), the SAC arms of Door before anything."""
+    for task in tasks:
+        models = reward_models(root, task, scale)
+        most = max(scale.seeds_of(task, arm) for arm in arms)
+        for seed in range(most):
+            for arm in arms:
+                if seed < scale.seeds_of(task, arm):
+                    started = time.perf_counter()
+                    run = trained(
+                        root,
+                        f"{task}-{arm.key}-seed{seed}",
+                        arm_reward(models, arm),
+                        **run_config(task, arm, seed, scale),
+                    )
+                    print(
+                        f"{task} {arm.key} seed {seed}: {run.path.name} ({time.perf_counter() - started:.0f} s)",
+                        flush=True,
+                    )
+                    evaluations(root, task, run, scale)
+
+
+def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
+    """Deterministic success of the best and the final policy of a finished run (cached beside it)."""
+    path = run.path / "bench-evaluation.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    env = env_of(task, scale)  # judged on the task's own (sparse) success
+    result = {}
+    for name, policy in (("final", run.policy), ("best", run.best_policy)):
+        if policy.exists():
+            result[name] = evaluate_policy(env, policy, scale.eval_episodes).success_rate
+    path.write_text(json.dumps(result) + "\n")
+    return result
+
+
+def _finished(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
+    config = TrainConfig(run_dir=root / "runs", **run_config(task, arm, seed, scale))
+    key = run_key(config, arm_reward(models, arm), root)
+    found = sorted((root / "runs").glob(f"*{key}"))
+    run = RunDir(found[0], arm.algo) if found else None
+    return run if run is not None and run.is_finished() else None
+
+
+def first_at(curve: dict, level: float) -> float:
+    """Env steps at which the training success first reaches `level` (> 0: any success)."""
+    hit = np.flatnonzero(curve["success_rate"] >= level) if level > 0 else np.flatnonzero(curve["success_rate"] > 0)
+    return float(curve["timesteps"][hit[0]]) if len(hit) else float("nan")
+
+
+def _steps(values: list[float]) -> str:
+    return " / ".join("never" if np.isnan(v) else f"{v / 1000:.0f}k" for v in values)
+
+
+def _rates(values: list[float]) -> str:
+    return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})" if values else "-"
+
+
+def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[list[str], list[tuple[str, list]]]:
+    """The report's table rows of one task, and the curves of each arm for its figure."""
+    models = reward_models(root, task, scale)
+    marks = [m for m in (100_000, 200_000, 300_000) if m <= scale.steps] or [scale.steps]
+    lines, curves = [], []
+    for arm in arms:
+        runs = [_finished(root, task, arm, s, scale, models) for s in range(scale.seeds_of(task, arm))]
+        runs = [r for r in runs if r is not None]
+        if not runs:
+            lines.append(f"| {arm.label} | " + " | ".join("not run yet" for _ in range(len(marks) + 5)) + " |")
+            continue
+        data = [r.read_curve() for r in runs]
+        summaries = [json.loads(r.summary.read_text()) for r in runs]
+        evals = [evaluations(root, task, r, scale) for r in runs]
+        speed = [s["timesteps"] / max(s["seconds"], 1e-9) for s in summaries]
+        learner = scale.sac if arm.algo == "sac" else scale.ppo
+        updates = (
+            [
+                max(s["timesteps"] - learner.learning_starts, 0)
+                * learner.gradient_steps
+                / learner.train_freq
+                / max(s["seconds"], 1e-9)
+                for s in summaries
+            ]
+            if arm.algo == "sac"
+            else None
+        )
+        cells = [_rates([at(c, m) for c in data]) for m in marks]
+        cells += [_steps([first_at(c, 0) for c in data]), _steps([first_at(c, 0.5) for c in data])]
+        cells += [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]
+        cells.append(f"{np.mean(speed):.0f}" + (f" / {np.mean(updates):.0f}" if updates else ""))
+        lines.append(f"| {arm.label} ({len(runs)} seed{'s' if len(runs) > 1 else ''}) | " + " | ".join(cells) + " |")
+        curves.append((arm.label, data))
+    head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), "first success", "to 50%", "eval best", "eval final"])
+    table = [
+        f"| {task} | {head} | env steps/s / updates/s |",
+        "|---" * (len(marks) + 6) + "|",
+        *lines,
+    ]
+    return table, curves
+
+
+def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, data in curves:
+        grid, ys = on_grid(data, scale.steps)
+        ax.plot(grid, ys.mean(0), label=f"{label} ({len(data)})")
+        if len(data) > 1:
+            ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate (last 100 training episodes)")
+    ax.set_title(
+        f"robosuite {task}: sparse reward, reward model, hand-written dense reward\n(band: min to max over seeds)",
+        fontsize=10,
+    )
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Path, command: str) -> None:
+    stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    text = [
+        "# robosuite: the reward model against the sparse and the hand-written reward",
+        "",
+        f"Written by `{command}` on {stamp}, on {platform.machine()} with 2 cores and no GPU, from the runs "
+        f"finished in the cache. Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
+        "",
+        f"Protocol: {scale.demos} scripted-expert demonstrations per task (`collect --policy expert`), the default "
+        "encoder (qrl, step 25) fitted on them, its goal set, lambda from the paper's Table 2 (Door 0.05) or else "
+        "lambda * d(s_0) = 0.5; SAC preset `robosuite` (robosuite's benchmark: batch 128, 1 gradient step per env "
+        "step, 256-256), PPO preset `paper` (Table 3, 8 envs); horizon 500; success over the last 100 training "
+        f"episodes; evaluation: {scale.eval_episodes} deterministic episodes of the best and of the final policy; "
+        "each seed's figure in brackets.",
+        "",
+    ]
+    for task in tasks:
+        table, curves = task_rows(root, task, arms, scale)
+        png = out.parent / "results" / f"robosuite-{task.lower()}.png"
+        png.parent.mkdir(parents=True, exist_ok=True)
+        if curves:
+            figure(task, curves, scale, png)
+            text += [*table, "", f"![{task}](results/{png.name})", ""]
+        else:
+            text += [*table, ""]
+    out.write_text("\n".join(text) + "\n")
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.bench_robosuite",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--parts", default="runs,report", help="runs, report, or both.")
+    parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--arms", default=",".join(a.key for a in ARMS), help="Comma-separated arm keys.")
+    parser.add_argument("--steps", type=int, default=None, help="Env steps per run.")
+    parser.add_argument("--out", type=Path, default=cache_root() / "robosuite", help="Cache (bench.lib.cache).")
+    parser.add_argument("--results", type=Path, default=BENCH / "ROBOSUITE.md")
+    parser.add_argument("--smoke", action="store_true", help="Everything tiny: checks the code paths, not the method.")
+    args = parser.parse_args()
+    scale = Scale.smoke() if args.smoke else Scale()
+    if args.steps:
+        scale = replace(scale, steps=args.steps)
+    known = {a.key: a for a in ARMS}
+    unknown = set(args.arms.split(",")) - set(known)
+    if unknown:
+        parser.error(f"unknown arms {', '.join(sorted(unknown))}; expected {', '.join(known)}")
+    arms = [known[k] for k in args.arms.split(",")]
+    tasks = args.tasks.split(",")
+    args.out.mkdir(parents=True, exist_ok=True)
+    command = "python -m bench.bench_robosuite " + shlex.join(sys.argv[1:])
+    parts = set(args.parts.split(","))
+    if "runs" in parts:
+        runs_part(args.out, tasks, arms, scale)
+    if "report" in parts:
+        report(args.out, tasks, [known[a.key] for a in ARMS], scale, args.results, command.strip())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""SAC's replay buffer with the reward model applied when a batch is sampled, not when stored.
+
+The buffer keeps the raw reward of every transition and its real next state (the final state at
+an episode's end); each sampled batch is shaped by the current reward model in one batched numpy
+pass. So an online update of the encoder (Algorithm 1) reshapes every stored transition, not only
+the ones collected after it, and a run can swap reward models without refilling its buffer.
+
+Saved as plain arrays (`.npz`, read with allow_pickle=False), never SB3's pickled buffer file.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from tdrp_cli.artifacts import atomic_output
+from tdrp_cli.errors import ModelFileError
+from tdrp_cli.reward.interface import Reward
+
+BUFFER_FORMAT = "tdrp.replay"
+BUFFER_VERSION = 1
+_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+class ShapedReplayBuffer(ReplayBuffer):
+    """SB3's ReplayBuffer whose sampled rewards are r' = shape(r, d(s), d(s')) of `reward()`."""
+
+    reward_source: Callable[[], Reward | None] = staticmethod(lambda: None)
+
+    def _get_samples(self, batch_inds: np.ndarray, env=None) -> ReplayBufferSamples:
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        obs = self.observations[batch_inds, env_indices, :]
+        next_obs = self.next_observations[batch_inds, env_indices, :]
+        rewards = self.rewards[batch_inds, env_indices]
+        reward = self.reward_source()
+        if reward is not None:
+            distance = reward.distance(np.concatenate([obs, next_obs]))
+            rewards = reward.shape(rewards.astype(np.float64), distance[: len(obs)], distance[len(obs) :])
+        data = (
+            self._normalize_obs(obs, env),
+            self.actions[batch_inds, env_indices, :],
+            self._normalize_obs(next_obs, env),
+            # dones that are time-outs are not terminal (SB3 keeps them apart)
+            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
+            self._normalize_reward(np.asarray(rewards, np.float32).reshape(-1, 1), env),
+        )
+        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def used(self) -> int:
+        """Rows holding transitions."""
+        return self.buffer_size if self.full else self.pos
+
+
+def save_buffer(buffer: ReplayBuffer, path: Path) -> None:
+    """The filled rows of `buffer` as plain arrays, written atomically."""
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    arrays = {name: getattr(buffer, name)[:rows] for name in _ARRAYS}
+    header = np.array([BUFFER_VERSION, buffer.buffer_size, buffer.pos, int(buffer.full), buffer.n_envs], np.int64)
+    with atomic_output(path) as tmp, open(tmp, "wb") as stream:
+        np.savez(stream, format=np.array(BUFFER_FORMAT), header=header, **arrays)
+
+
+def load_buffer(buffer: ReplayBuffer, path: Path) -> int:
+    """Fill `buffer` from `save_buffer`'s file; returns the transitions restored."""
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            if str(stored["format"]) != BUFFER_FORMAT:
+                raise ModelFileError(f"{path}: not a tdrp replay buffer")
+            version, size, pos, full, n_envs = (int(v) for v in stored["header"])
+            if version != BUFFER_VERSION:
+                raise ModelFileError(f"{path}: replay buffer version {version}, this tdrp reads {BUFFER_VERSION}")
+            if (size, n_envs) != (buffer.buffer_size, buffer.n_envs):
+                raise ModelFileError(
+                    f"{path}: a buffer of {size} x {n_envs} envs, the run's is {buffer.buffer_size} x {buffer.n_envs}"
+                )
+            for name in _ARRAYS:
+                values = stored[name]
+                getattr(buffer, name)[: len(values)] = values
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ModelFileError(f"{path}: unreadable replay buffer ({str(exc).splitlines()[0][:120]})") from None
+    buffer.pos, buffer.full = pos, bool(full)
+    return (size if full else pos) * n_envs

@@ -1,0 +1,38 @@
+"""`make bench-robosuite` in miniature: demos, encoders, reward models, SAC and PPO runs and their
+evaluations on real robosuite Door, tiny; the report and its figure; a second run reuses the cache."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+from conftest import ROOT
+
+
+def _bench(tmp_path, *args):
+    env = {**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "bench.bench_robosuite", "--smoke", "--tasks", "Door", *args]
+    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+
+
+def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
+    results = tmp_path / "ROBOSUITE.md"
+    arms = "sac-model,sac-dense,ppo-sparse"
+    proc = _bench(tmp_path, "--arms", arms, "--results", str(results))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = results.read_text()
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| ") and "seed" in line}
+    assert set(rows) == {
+        "SAC, reward model (qrl) (1 seed)",
+        "SAC, robosuite's dense reward (1 seed)",
+        "PPO (Table 3), sparse reward (1 seed)",
+    }, rows
+    assert "not run yet" in text  # the arms not asked for are listed, not invented
+    assert (tmp_path / "results" / "robosuite-door.png").read_bytes()[:4] == b"\x89PNG"
+    started = time.perf_counter()
+    again = _bench(tmp_path, "--arms", arms, "--results", str(results))
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert time.perf_counter() - started < 60  # every demo set, encoder, run and evaluation came from the cache
+    assert again.stdout.count("(0 s)") == 3, again.stdout
