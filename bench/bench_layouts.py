@@ -1,0 +1,372 @@
+"""Shaping judged over generated layouts (`maze:random?seed=N`) that nobody tuned the method for.
+
+Every earlier distance and shaping figure came from two hand-made mazes. Here, over a fixed list of
+generated layouts (LAYOUT_SEEDS, chosen once, disjoint from every seed used while developing the
+method, never changed to get a better figure):
+
+- distance: the default encoder (qrl) and the paper's loss (tdrp), both at step 25, fitted on the
+  shipped protocol's data (EXPERT_EPISODES random-start expert episodes), judged on held-out
+  episodes against the layout's ground truth: Spearman to the goal at rest and the descent
+  figure, beside plain x-y distance;
+- shaping: PPO (maze preset, fixed start, sparse reward) with the raw reward, the default reward
+  model (qrl, `shape`'s maze preset) and the true shortest-path distance (the ceiling), one seed per
+  layout (`--seeds` for more), success over the last 100 training episodes at the end, the best
+  100-episode success (what `train` keeps as best.zip), and best.zip evaluated deterministically;
+- the distribution over layouts (median, worst, layouts solved), the rank correlation between each
+  distance figure and the PPO outcome of the qrl arm (does the figure predict failure?), and a
+  grid of landscapes with the final positions of the evaluated policies drawn on them.
+
+Everything is cached (bench.lib.cache): an interrupted run resumes, `--parts report` rewrites the
+report alone. `--smoke` runs it tiny (checks the code paths, not the method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from bench.lib.cache import cache_root, collected, digest, fitted, trained  # noqa: E402
+from bench.lib.curves import peak  # noqa: E402
+from bench.lib.rewards import reward_model, true_distance  # noqa: E402
+from tdrp_cli.data.reader import load_dataset  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
+from tdrp_cli.encoder.quality import spearman  # noqa: E402
+from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
+from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid  # noqa: E402
+from tdrp_cli.eval.metrics import evaluate, goal_centres, maze_truth  # noqa: E402
+from tdrp_cli.rl.presets import MAZE, LearnerPreset  # noqa: E402
+from tdrp_cli.rl.train import versions  # noqa: E402
+from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+# Picked once, before any run, from a range no test or experiment had used (tests use 0..49, 3, 7,
+# 11; the hand-made mazes are not generated). Never to be changed for a better figure.
+LAYOUT_SEEDS = tuple(range(9001, 9011))
+ARMS = ("raw", "qrl", "true")
+ARM_LABELS = {"raw": "raw PPO", "qrl": "default reward model (qrl)", "true": "true shortest path"}
+
+
+@dataclass(frozen=True)
+class Scale:
+    layouts: tuple[int, ...] = LAYOUT_SEEDS
+    size: str = ""  # extra generator options, e.g. "&rows=11&cols=11"; "": the defaults (9 x 9)
+    expert_episodes: int = 200  # the shipped protocol (datasets/README.md)
+    held_out: int = 50
+    steps: int = 300_000
+    evaluations: int = 20
+    fit_epochs: int | None = None
+    ppo: LearnerPreset = MAZE
+
+    @classmethod
+    def smoke(cls) -> Scale:
+        return cls(
+            layouts=LAYOUT_SEEDS[:2],
+            expert_episodes=6,
+            held_out=3,
+            steps=2048,
+            evaluations=2,
+            fit_epochs=2,
+            ppo=MAZE.with_overrides(num_envs=2, n_steps=64, batch_size=64, n_epochs=1, net_arch=(16,)),
+        )
+
+
+def env_of(seed: int, scale: Scale, start: str = "fixed") -> str:
+    return f"maze:random?seed={seed}{scale.size}" + ("&start=random" if start == "random" else "")
+
+
+def layout_of(seed: int, scale: Scale) -> MazeLayout:
+    return MazeLayout.from_spec(parse_env_spec(env_of(seed, scale)))
+
+
+def layout_data(root: Path, seed: int, scale: Scale):
+    """(training data, held-out data) of a layout: random-start expert episodes."""
+    env = env_of(seed, scale, "random")
+    train = collected(root, f"layout{seed}-expert", env, "expert", scale.expert_episodes, seed=0)
+    held = collected(root, f"layout{seed}-held", env, "expert", scale.held_out, seed=1000)
+    return load_dataset(train), load_dataset(held)
+
+
+def encoders(root: Path, seed: int, data, scale: Scale) -> dict:
+    return {
+        method: fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
+        for method in ("qrl", "tdrp")
+    }
+
+
+def distance_row(root: Path, seed: int, scale: Scale) -> dict:
+    data, held = layout_data(root, seed, scale)
+    layout = layout_of(seed, scale)
+    row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
+    for method, (encoder, seconds) in encoders(root, seed, data, scale).items():
+        report = evaluate(encoder, held, layout)
+        row |= {
+            f"{method}_spearman_goal": report["encoder_truth_spearman_goal"],
+            f"{method}_descent": report["encoder_descent"],
+            f"{method}_goal_set_descent": report["encoder_goal_set_descent"],
+            f"{method}_fit_seconds": seconds,
+        }
+        row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
+    return row
+
+
+def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
+    if arm == "raw":
+        return None
+    data, _ = layout_data(root, seed, scale)
+    env = env_of(seed, scale)
+    if arm == "true":
+        return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
+    encoder, _ = encoders(root, seed, data, scale)["qrl"]
+    return reward_model(encoder, data, "paper", env)
+
+
+def endings(env: str, policy: Path, episodes: int) -> list[dict]:
+    """Deterministic episodes of a policy: success and final x-y of each (where a failure stalls)."""
+    made = make_env(env)
+    actor = TrainedPolicy(policy, made)
+    out = []
+    for i in range(episodes):
+        record = rollout(made, actor, i, episode_seed(10_000, i))
+        out.append({"success": bool(record.success.any()), "xy": [float(v) for v in record.final_obs[:2]]})
+    made.close()
+    return out
+
+
+def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) -> dict:
+    env = env_of(seed, scale)
+    run = trained(
+        root,
+        f"layout{seed}-{arm}-seed{ppo_seed}",
+        arm_reward(root, seed, arm, scale),
+        env=env,
+        learner=scale.ppo,
+        preset="maze",
+        timesteps=scale.steps,
+        seed=ppo_seed,
+        checkpoint_every=scale.steps,
+    )
+    cached = run.path / "bench-endings.json"
+    if not cached.exists():
+        policy = run.best_policy if run.best_policy.exists() else run.policy
+        cached.write_text(json.dumps(endings(env, policy, scale.evaluations)) + "\n")
+    ends = json.loads(cached.read_text())
+    curve = run.read_curve()
+    best, _ = peak(curve)
+    return {
+        "layout": seed,
+        "arm": arm,
+        "seed": ppo_seed,
+        "final": float(curve["success_rate"][-1]) if len(curve["success_rate"]) else 0.0,
+        "best": best,
+        "evaluated": float(np.mean([e["success"] for e in ends])),
+        "endings": ends,
+        "run": run.path.name,
+    }
+
+
+def _pct(values) -> str:
+    return "/".join(f"{v:.0%}" for v in values)
+
+
+def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> None:
+    distances, shaping = rows["distance"], rows["shaping"]
+    by = {(r["layout"], r["arm"], r["seed"]): r for r in shaping}
+    seeds_of = {
+        (r["layout"], r["arm"]): sorted(s for (lay, a, s) in by if lay == r["layout"] and a == r["arm"])
+        for r in shaping
+    }
+    text = [
+        "# Shaping over generated layouts",
+        "",
+        f"Written by `{command}` on {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}; versions: "
+        + ", ".join(f"{k} {v}" for k, v in versions().items())
+        + ".",
+        "",
+        f"Layouts: `maze:random?seed=N{scale.size}` for N in {', '.join(map(str, scale.layouts))} (picked once, "
+        f"disjoint from every seed used in development). Data: {scale.expert_episodes} random-start expert "
+        f"episodes per layout (the shipped protocol), {scale.held_out} held out. PPO: maze preset, fixed start, "
+        f"sparse reward, {scale.steps:,} env steps; success over the last 100 training episodes at the end, the best "
+        f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes.",
+        "",
+        "## Per layout",
+        "",
+        "| layout | path / line | qrl Spearman | qrl descent | tdrp descent | x-y descent | "
+        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in ARMS)
+        + " |",
+        "|---" * (6 + len(ARMS)) + "|",
+    ]
+    for d in distances:
+        cells = []
+        for arm in ARMS:
+            runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
+            cells.append(
+                " / ".join(_pct([r[k] for r in runs]) for k in ("final", "best", "evaluated")) if runs else "not run"
+            )
+        text.append(
+            f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "
+            f"{d['tdrp_descent']:.2f} | {d['xy_descent']:.2f} | " + " | ".join(cells) + " |"
+        )
+    text += ["", "## Distribution over layouts", ""]
+    for key, label in (("qrl_descent", "qrl descent"), ("tdrp_descent", "tdrp descent"), ("xy_descent", "x-y descent")):
+        values = [d[key] for d in distances]
+        text.append(
+            f"- {label}: median {np.median(values):.2f}, worst {min(values):.2f}, >= 0.9 on "
+            f"{sum(v >= 0.9 for v in values)} of {len(values)}"
+        )
+    outcome = {}
+    for arm in ARMS:
+        per_layout = [
+            np.mean([r["evaluated"] for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
+            for d in distances
+        ]
+        outcome[arm] = np.array(per_layout)
+        done = outcome[arm][~np.isnan(outcome[arm])]
+        if len(done):
+            text.append(
+                f"- {ARM_LABELS[arm]}, best.zip evaluated: median {np.median(done):.0%}, worst {done.min():.0%}, "
+                f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
+            )
+    ok = ~np.isnan(outcome["qrl"]) & ~np.isnan(outcome["raw"]) & ~np.isnan(outcome["true"])
+    if ok.any():
+        weak = ok & (outcome["raw"] < 0.5)
+        beats = int((outcome["qrl"][weak] > outcome["raw"][weak]).sum())
+        half = int((outcome["qrl"][ok] >= 0.5 * outcome["true"][ok]).sum())
+        text += [
+            f"- where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on {beats}",
+            f"- the reward model reaches half of the true-distance arm or more on {half} of {int(ok.sum())} layouts",
+        ]
+        text += [
+            "",
+            "Rank correlation (Spearman, over layouts) of each distance figure with the qrl arm's evaluated success:",
+            "",
+        ]
+        for key in ("qrl_descent", "qrl_goal_set_descent", "qrl_spearman_goal"):
+            figure_values = np.array([d[key] for d in distances])[ok]
+            text.append(f"- {key}: {spearman(figure_values, outcome['qrl'][ok]):.2f}")
+    png = out.parent / "results" / "layouts-grid.png"
+    png.parent.mkdir(parents=True, exist_ok=True)
+    grid_figure(root, scale, distances, shaping, png)
+    text += [
+        "",
+        f"![landscapes of the qrl distance over every layout, with where each arm's policy ended](results/{png.name})",
+        "",
+    ]
+    out.write_text("\n".join(text) + "\n")
+    print(f"wrote {out}")
+
+
+def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: Path) -> None:
+    """The qrl distance to the goal over each layout, with the final positions of the evaluated
+    policies of each arm (a filled marker: success, hollow: failure)."""
+    count = len(distances)
+    cols = min(count, 5)
+    rows = -(-count // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows + 0.5), squeeze=False)
+    for ax in axes.flat[count:]:
+        ax.axis("off")
+    markers = {"raw": ("o", "white"), "qrl": ("s", "red"), "true": ("^", "gold")}
+    for ax, d in zip(axes.flat, distances, strict=False):
+        seed = d["layout"]
+        layout = layout_of(seed, scale)
+        data, held = layout_data(root, seed, scale)
+        encoder, _ = encoders(root, seed, data, scale)["qrl"]
+        grid = FreeSpaceGrid(layout)
+        truth = maze_truth(encoder, goal_centres(encoder, held), grid, held, np.random.default_rng(0))
+        image = np.full(grid.free.shape, np.nan)
+        values = truth.distance_goal
+        image[tuple(grid.pixels.T)] = (values - values.min()) / (np.ptp(values) or 1.0)
+        r, c = layout.shape
+        ax.imshow(
+            image, extent=(-c / 2, c / 2, -r / 2, r / 2), cmap="viridis_r", origin="upper", interpolation="nearest"
+        )
+        ax.scatter(*grid.goal_xy, s=150, c="gold", marker="*", edgecolors="black", zorder=5)
+        start = layout.cell_center(layout.start_cells[0])
+        ax.scatter(*start, s=60, c="cyan", marker="D", edgecolors="black", zorder=5)
+        for row in shaping:
+            if row["layout"] != seed:
+                continue
+            marker, colour = markers[row["arm"]]
+            for end in row["endings"]:
+                ax.scatter(
+                    *end["xy"],
+                    s=28,
+                    marker=marker,
+                    edgecolors=colour,
+                    linewidths=1.2,
+                    zorder=6,
+                    facecolors=colour if end["success"] else "none",
+                )
+        ax.set_title(f"layout {seed}: descent {d['qrl_descent']:.2f}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(
+        "qrl distance to the goal (dark: near) per layout; start: cyan diamond, goal: star; policy ends: "
+        "raw white circle, qrl red square, true gold triangle (filled: success)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.bench_layouts", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--parts", default="distance,shaping,report")
+    parser.add_argument("--arms", default=",".join(ARMS))
+    parser.add_argument("--seeds", default="0", help="PPO seeds, comma-separated (e.g. 0,1,2).")
+    parser.add_argument("--layouts", default=None, help="A subset of the layout seeds, comma-separated.")
+    parser.add_argument("--out", type=Path, default=cache_root() / "layouts", help="Cache (bench.lib.cache).")
+    parser.add_argument("--results", type=Path, default=BENCH / "LAYOUTS.md")
+    parser.add_argument("--smoke", action="store_true", help="Everything tiny: checks the code paths, not the method.")
+    args = parser.parse_args()
+    scale = Scale.smoke() if args.smoke else Scale()
+    chosen = [int(s) for s in args.layouts.split(",")] if args.layouts else list(scale.layouts)
+    parts = set(args.parts.split(","))
+    args.out.mkdir(parents=True, exist_ok=True)
+    command = ("python -m bench.bench_layouts " + shlex.join(sys.argv[1:])).strip()
+    store = args.out / f"rows-{digest(scale.__dict__, args.out)}.json"  # the figures of this scale's runs
+    rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
+    if "distance" in parts:
+        done = {r["layout"] for r in rows["distance"]}
+        for seed in chosen:
+            if seed not in done:
+                rows["distance"].append(distance_row(args.out, seed, scale))
+                store.write_text(json.dumps(rows, indent=1))
+                print(json.dumps(rows["distance"][-1]), flush=True)
+    if "shaping" in parts:
+        done = {(r["layout"], r["arm"], r["seed"]) for r in rows["shaping"]}
+        for ppo_seed in (int(s) for s in args.seeds.split(",")):
+            for seed in chosen:
+                for arm in args.arms.split(","):
+                    if (seed, arm, ppo_seed) not in done:
+                        rows["shaping"].append(shaping_row(args.out, seed, arm, ppo_seed, scale))
+                        store.write_text(json.dumps(rows, indent=1))
+                        row = rows["shaping"][-1]
+                        print(
+                            f"layout {seed} {arm} seed {ppo_seed}: end {row['final']:.0%} best {row['best']:.0%} "
+                            f"eval {row['evaluated']:.0%}",
+                            flush=True,
+                        )
+    if "report" in parts:
+        rows["distance"].sort(
+            key=lambda r: scale.layouts.index(r["layout"]) if r["layout"] in scale.layouts else r["layout"]
+        )
+        report(args.out, scale, rows, args.results, command)
+
+
+if __name__ == "__main__":
+    main()
