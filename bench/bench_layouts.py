@@ -196,7 +196,8 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "",
         f"Layouts: `maze:random?seed=N{scale.size}` for N in {', '.join(map(str, scale.layouts))} (picked once, "
         f"disjoint from every seed used in development). Data: {scale.expert_episodes} random-start expert "
-        f"episodes per layout (the shipped protocol), {scale.held_out} held out. PPO: maze preset, fixed start, "
+        f"episodes per layout (the shipped datasets' protocol has 200), {scale.held_out} held out. PPO: maze "
+        "preset, fixed start, "
         f"sparse reward, {scale.steps:,} env steps; success over the last 100 training episodes at the end, the best "
         f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes.",
         "",
@@ -288,9 +289,10 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         values = truth.distance_goal
         image[tuple(grid.pixels.T)] = (values - values.min()) / (np.ptp(values) or 1.0)
         r, c = layout.shape
-        ax.imshow(
-            image, extent=(-c / 2, c / 2, -r / 2, r / 2), cmap="viridis_r", origin="upper", interpolation="nearest"
-        )
+        extent = (-c / 2, c / 2, -r / 2, r / 2)
+        ax.imshow(image, extent=extent, cmap="viridis_r", origin="upper", interpolation="nearest")
+        walls = np.array([[ch == "#" for ch in line] for line in layout.rows], float)
+        ax.imshow(np.ma.masked_where(walls == 0, walls), extent=extent, cmap="Greys", vmin=0, vmax=1.2, origin="upper")
         ax.scatter(*grid.goal_xy, s=150, c="gold", marker="*", edgecolors="black", zorder=5)
         start = layout.cell_center(layout.start_cells[0])
         ax.scatter(*start, s=60, c="cyan", marker="D", edgecolors="black", zorder=5)
@@ -312,8 +314,9 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(
-        "qrl distance to the goal (dark: near) per layout; start: cyan diamond, goal: star; policy ends: "
-        "raw white circle, qrl red square, true gold triangle (filled: success)",
+        "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
+        "where each arm's best policy ended its evaluation episodes: raw PPO white circle, qrl reward red square, "
+        "true distance gold triangle (filled: success)",
         fontsize=9,
     )
     fig.tight_layout()

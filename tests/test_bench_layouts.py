@@ -1,0 +1,29 @@
+"""`bench_layouts` in miniature: generated layouts, their data, both encoders' ground-truth figures,
+PPO with the three rewards, the report and its landscape grid; a second run reuses everything."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def _bench(tmp_path, *args):
+    env = {**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "bench.bench_layouts", "--smoke", "--results", str(tmp_path / "LAYOUTS.md"), *args]
+    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_smoke_run_reports_every_layout_and_arm(tmp_path):
+    proc = _bench(tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = (tmp_path / "LAYOUTS.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| 900")]
+    assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
+    assert all(row.count("%") == 9 for row in rows), rows  # end / best / eval of three arms each
+    assert "Rank correlation" in text and "solved (>= 50%)" in text
+    assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
+    again = _bench(tmp_path, "--parts", "report")
+    assert again.returncode == 0 and "layout 9001" not in again.stdout  # nothing trained again
