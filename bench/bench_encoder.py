@@ -3,7 +3,11 @@
 1. loss throughput in (anchor, sample) pairs per second, forward and backward, the banded form
    against a plain per-anchor implementation of Eq. 2 on the same data (goal >= 50x);
 2. seconds per epoch of `fit-encoder` training on 1M states at step 50 (goal <= 30 s on 2 cores),
-   and the peak memory of the process.
+   and the peak memory of the process;
+3. the default encoder (qrl) against data size (27k, 100k, 1M states): seconds per gradient step,
+   measured, and the whole fit's time at the default 200 epochs, with and without the default bound
+   on gradient steps (goal: <= 15 minutes for 1M states on 2 cores), projected from the measured
+   step time (a whole 1M fit is too long for `make bench`).
 """
 
 from __future__ import annotations
@@ -96,14 +100,47 @@ def bench_epoch(states: int, step: int, obs_dim: int, episode_len: int) -> None:
     )
 
 
+def bench_qrl_scale(sizes: list[int], obs_dim: int, episode_len: int, probe: int = 100) -> None:
+    from tdrp_cli.encoder.objectives import method
+
+    qrl = method("qrl")
+    print(
+        f"qrl fit cost against data size ({obs_dim}-d, episodes of {episode_len}, batch {qrl.batch}, "
+        f"{torch.get_num_threads()} threads; bound {qrl.max_updates:,} gradient steps)"
+    )
+    for states in sizes:
+        data = synthetic_states(states, obs_dim, episode_len)
+        data = EpisodeStates(data.states, data.starts, data.sizes, data.source, np.ones(len(data.sizes), bool))
+        started = time.perf_counter()
+        trainer = Trainer(FitConfig(method="qrl", step=25, epochs=1), data, None)
+        setup = time.perf_counter() - started
+        trainer.train_epoch(budget=10)  # warm-up
+        started = time.perf_counter()
+        trainer.train_epoch(budget=probe)
+        per_step = (time.perf_counter() - started) / probe
+        per_epoch = trainer.objective.objective.updates_per_epoch()
+        full, bounded = qrl.epochs * per_epoch, min(qrl.epochs * per_epoch, qrl.max_updates)
+        print(
+            f"  {len(data.states):>9,} states: {per_step * 1000:.1f} ms per step, {per_epoch:,} steps per epoch; "
+            f"200 epochs {full:,} steps = {full * per_step / 60:.1f} min, bounded {bounded:,} steps = "
+            f"{(bounded * per_step + setup) / 60:.1f} min (goal <= 15 min at 1M)"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_encoder", description=__doc__)
     parser.add_argument("--states", type=int, default=1_000_000)
     parser.add_argument("--step", type=int, default=50)
     parser.add_argument("--obs-dim", type=int, default=64)
+    parser.add_argument("--parts", default="loss,epoch,qrl", help="loss, epoch, qrl (comma-separated).")
     args = parser.parse_args()
-    bench_loss(args.step, args.obs_dim)
-    bench_epoch(args.states, args.step, args.obs_dim, 500)
+    parts = set(args.parts.split(","))
+    if "loss" in parts:
+        bench_loss(args.step, args.obs_dim)
+    if "epoch" in parts:
+        bench_epoch(args.states, args.step, args.obs_dim, 500)
+    if "qrl" in parts:
+        bench_qrl_scale([27_000, 100_000, args.states], args.obs_dim, 500)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,16 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, deferred_progress, parse_sizes, print_json
+from tdrp_cli.cli._common import (
+    DataArg,
+    DropNonFiniteOpt,
+    ForceOpt,
+    JsonOpt,
+    deferred_progress,
+    drop_hint,
+    parse_sizes,
+    print_json,
+)
 from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, METHODS
 
 
@@ -20,7 +29,11 @@ def _listed(names: list[str]) -> str:
 
 def _per_method(field: str) -> str:
     """A default of every method, e.g. "[tdrp 20, qrl 200; identity none]"."""
-    trained = ", ".join(f"{m.name} {getattr(m, field)}" for m in METHODS.values() if m.trains)
+    trained = ", ".join(
+        f"{m.name} {'no bound' if getattr(m, field) is None else getattr(m, field)}"
+        for m in METHODS.values()
+        if m.trains
+    )
     untrained = ", ".join(f"{m.name} none" for m in METHODS.values() if not m.trains)
     return f"[{trained}{'; ' + untrained if untrained else ''}]"
 
@@ -51,10 +64,15 @@ def fit_encoder_command(
         typer.Option(help=f"Passes over the data (every state an anchor once each) {_per_method('epochs')}."),
     ] = None,
     batch: Annotated[int | None, typer.Option(help=f"Anchors per gradient step {_per_method('batch')}.")] = None,
+    max_updates: Annotated[
+        int | None,
+        typer.Option(help=f"Gradient steps at most, whatever the epochs {_per_method('max_updates')}."),
+    ] = None,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
     val_frac: Annotated[float, typer.Option(help="Fraction of episodes held out for validation.")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the split, the initial weights and the batches.")] = 0,
     only_success: Annotated[bool, typer.Option(help="Train on successful episodes only.")] = False,
+    drop_nonfinite: DropNonFiniteOpt = False,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
@@ -69,6 +87,7 @@ def fit_encoder_command(
         activation=activation,
         epochs=epochs,
         batch=batch,
+        max_updates=max_updates,
         lr=lr,
         val_frac=val_frac,
         seed=seed,
@@ -85,7 +104,16 @@ def fit_encoder_command(
             bar.update(task, advance=1, loss=f"loss {report.train_loss:.4f}{val}")
 
         try:
-            outcome = fit_and_save(data, output, config, force, on_epoch if main else None, on_start if main else None)
+            with drop_hint():
+                outcome = fit_and_save(
+                    data,
+                    output,
+                    config,
+                    force,
+                    on_epoch if main else None,
+                    on_start if main else None,
+                    nonfinite="drop" if drop_nonfinite else "error",
+                )
         finally:
             bar.stop()
     finally:

@@ -38,6 +38,7 @@ class FitConfig:
     activation: str = "silu"
     epochs: int | None = None  # None: the method's default
     batch: int | None = None  # anchors per gradient step; None: the method's default
+    max_updates: int | None = None  # gradient steps at most, whatever the epochs; None: the method's default
     lr: float = 1e-3
     val_frac: float = 0.1
     seed: int = 0
@@ -46,7 +47,7 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         method = objectives.method(self.method)
-        for name in ("epochs", "batch"):
+        for name in ("epochs", "batch", "max_updates"):
             if getattr(self, name) is None or not method.trains:
                 object.__setattr__(self, name, getattr(method, name))
         trained = method.trains
@@ -56,6 +57,7 @@ class FitConfig:
             (all(h >= 1 for h in self.hidden), "--hidden sizes must be >= 1"),
             (self.epochs >= 1 or not trained, "--epochs must be >= 1"),
             (self.batch >= 1 or not trained, "--batch must be >= 1"),
+            (self.max_updates is None or self.max_updates >= 1, "--max-updates must be >= 1"),
             (self.lr > 0, "--lr must be > 0"),
             (0 <= self.val_frac < 1, "--val-frac must be in [0, 1)"),
         ]
@@ -124,6 +126,7 @@ class Trainer:
             self.model = torch.nn.parallel.DistributedDataParallel(self.encoder)
         self.optimizer = torch.optim.Adam(weights, lr=config.lr) if weights else None
         self.rng = np.random.default_rng([config.seed, self.rank])
+        self.updates = 0  # gradient steps taken (max_updates bounds them)
 
     def set_data(self, train: EpisodeStates) -> None:
         """Train on other episodes from now on (online TDRP feeds the policy's recent ones)."""
@@ -160,15 +163,19 @@ class Trainer:
         dist.all_reduce(tensor, op=dist.ReduceOp.MIN)
         return int(tensor)
 
-    def train_epoch(self) -> float:
+    def train_epoch(self, budget: int | None = None) -> float:
+        """One pass over the data, or its first `budget` gradient steps (every rank takes as many)."""
         self.model.train()
-        total, count = 0.0, 0
+        total, count, taken = 0.0, 0, 0
         for loss_sum, n in self.objective.epoch(self.model, self.rng, self._same_length):
             assert self.optimizer is not None, "an objective with no weights yielded a loss"
             self.optimizer.zero_grad(set_to_none=True)
             (loss_sum / n).backward()
             self.optimizer.step()
-            total, count = total + float(loss_sum.detach()), count + n
+            total, count, taken = total + float(loss_sum.detach()), count + n, taken + 1
+            if budget is not None and taken >= budget:
+                break
+        self.updates += taken
         if self.world > 1:  # report the loss over every rank's anchors
             both = torch.tensor([total, float(count)], dtype=torch.float64)
             dist.all_reduce(both)
@@ -183,15 +190,18 @@ class Trainer:
         return self.objective.validation(self.encoder, self.val)
 
     def run(self, on_epoch: Callable[[EpochReport], None] | None = None) -> list[EpochReport]:
-        """One report per epoch; none for a method that trains nothing (config.epochs is 0)."""
-        history = []
+        """One report per epoch; none for a method that trains nothing (config.epochs is 0). Stops
+        early once `max_updates` gradient steps are taken: a bound on the cost of large data."""
+        history, cap = [], self.config.max_updates
         for epoch in range(1, self.config.epochs + 1):
             started = time.perf_counter()
-            train_loss = self.train_epoch()
+            train_loss = self.train_epoch(None if cap is None else cap - self.updates)
             report = EpochReport(epoch, self.config.epochs, train_loss, self.val_loss(), time.perf_counter() - started)
             history.append(report)
             if on_epoch is not None:
                 on_epoch(report)
+            if cap is not None and self.updates >= cap:
+                break
         return history
 
 
@@ -199,6 +209,7 @@ class Trainer:
 class FitResult:
     encoder: Encoder
     history: list[EpochReport]
+    updates: int  # gradient steps taken
     train_episodes: np.ndarray
     val_episodes: np.ndarray
 
@@ -213,4 +224,4 @@ def fit_encoder(data: Dataset, config: FitConfig, on_epoch: Callable[[EpochRepor
     val = EpisodeStates.from_dataset(data, val_episodes) if len(val_episodes) else None
     trainer = Trainer(config, EpisodeStates.from_dataset(data, mine), val)
     history = trainer.run(on_epoch)
-    return FitResult(trainer.encoder, history, train_episodes, val_episodes)
+    return FitResult(trainer.encoder, history, trainer.updates, train_episodes, val_episodes)

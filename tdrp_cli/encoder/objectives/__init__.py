@@ -68,6 +68,7 @@ class Method:
     distributed: bool = True  # runs under torchrun (DDP over the encoder's weights)
     trains: bool = True  # False: nothing is trained (epochs and batch are 0)
     needs_success: bool = False  # the data must hold a successful episode
+    max_updates: int | None = None  # default bound on gradient steps (None: epochs alone decide)
 
     def __post_init__(self) -> None:
         if self.uses_step != bool(self.step_help):
@@ -120,6 +121,9 @@ METHODS: dict[str, Method] = {
             uses_step=True,
             step_help="transitions per unit of distance",
             needs_success=True,  # the final states of successful episodes are the goal
+            # 200 epochs are 5k steps on maze:medium's 27k states but 195k on a million robosuite
+            # states: the bound keeps a large fit to about 15 minutes on 2 cores, the maze unchanged.
+            max_updates=20_000,
         ),
         Method(
             name="vae",
