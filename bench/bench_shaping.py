@@ -3,7 +3,8 @@ one run: raw PPO; Euclidean shaping (identity encoder, same formula); the paper'
 and potential forms; the stitched shortest-path encoder (`--method qrl`), also fitted with random-
 action episodes added (`qrl-mixed`), and either trained online beside PPO (`-online`: `train
 --online --online-method qrl` on the same logged data and the policy's own episodes); and a
-reference arm shaped with the maze's true shortest-path distance. Encoders are fitted on the shipped
+reference arm shaped with the maze's true shortest-path distance; and SAC (SB3's defaults) with the
+raw reward, the qrl reward and the true distance (`sac-*`). Encoders are fitted on the shipped
 random-start expert data of that maze (with `--distractors N`: the same protocol collected on
 `maze:<maze>?distractors=N`, as bench.bench_distance does). Prints success at 50k/100k/300k steps, the
 best success of the run (what `train` keeps as its best policy) and the steps to first reach 80%, writes a
@@ -32,7 +33,7 @@ from tdrp_cli.encoder.fit import FitConfig, fit_encoder  # noqa: E402
 from tdrp_cli.encoder.model import Encoder, EncoderConfig  # noqa: E402
 from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
-from tdrp_cli.rl.presets import MAZE  # noqa: E402
+from tdrp_cli.rl.presets import MAZE, SAC_DEFAULT  # noqa: E402
 from tdrp_cli.rl.train import TrainConfig, train  # noqa: E402
 
 OUT = cache_root() / "shaping"  # the figure and the overhead runs; datasets, encoders and runs: bench.lib.cache
@@ -44,6 +45,7 @@ class Arm:
     reward: object | None
     online: dict = field(default_factory=dict)  # train --online options (empty: offline reward)
     key: str = ""  # its name in ARMS: the readable prefix of its runs' cache names
+    algo: str = "ppo"  # the learner: ppo (the maze preset) or sac (SB3's defaults)
 
 
 def identity_encoder(data) -> Encoder:
@@ -64,6 +66,9 @@ ARMS = (
     "qrl-online",
     "qrl-mixed-online",
     "true",
+    "sac-raw",
+    "sac-qrl",
+    "sac-true",
 )
 
 
@@ -132,14 +137,19 @@ def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[
             f"QRL step {step}, potential form", reward_model(encoder("qrl"), data, "potential", env)
         ),
         "true": lambda: Arm("true shortest path", true_distance(layout, data.obs.shape[1], env)),
+        # SAC: does an off-policy learner keep every seed where PPO loses one?
+        "sac-raw": lambda: Arm("SAC, raw", None, algo="sac"),
+        "sac-qrl": lambda: Arm(f"SAC, QRL step {step}", reward_model(encoder("qrl"), data, "paper", env), algo="sac"),
+        "sac-true": lambda: Arm("SAC, true shortest path", true_distance(layout, data.obs.shape[1], env), algo="sac"),
     }
     return [replace(makers[name](), key=name) for name in chosen]
 
 
 def run(arm: Arm, env: str, seed: int, steps: int, maze_tag: str) -> tuple[dict, float]:
-    """One PPO run, cached by its configuration and reward: its learning curve and wall time."""
+    """One run, cached by its configuration and reward: its learning curve and wall time."""
+    learner, preset = (MAZE, "maze") if arm.algo == "ppo" else (SAC_DEFAULT, "sb3")
     run_dir = trained(
-        cache_root(), f"{maze_tag}-{arm.key}-seed{seed}", arm.reward, env=env, learner=MAZE, preset="maze",
+        cache_root(), f"{maze_tag}-{arm.key}-seed{seed}", arm.reward, env=env, learner=learner, preset=preset,
         timesteps=steps, seed=seed, checkpoint_every=steps, online=bool(arm.online), online_options=arm.online,
     )  # fmt: skip
     return curve_and_seconds(run_dir)
@@ -159,7 +169,8 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
     print(
-        f"{env}, PPO preset maze, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 "
+        f"{env}, PPO preset maze (SAC arms: preset sb3), {args.steps:,} steps, seeds 0..{args.seeds - 1}; success "
+        "over the last 100 "
         "training episodes"
     )
     print(
