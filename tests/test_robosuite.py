@@ -53,16 +53,41 @@ def test_bad_robosuite_specs():
     with pytest.raises(EnvSpecError, match="bad option"):
         make_env("robosuite:Lift?robots=Nobody")
     with pytest.raises(EnvSpecError, match="no scripted expert"):
-        make_expert(make_env("robosuite:Wipe?max_steps=2"))
+        make_expert(make_env("robosuite:Stack?max_steps=2"))
+    with pytest.raises(EnvSpecError, match="one arm"):  # a bimanual robot: two arms in one robot's action
+        make_expert(make_env("robosuite:Lift?robots=Baxter&max_steps=2"))
+
+
+@pytest.mark.parametrize("task,action_dim", [("NutAssemblySquare", 7), ("Wipe", 6), ("TwoArmPegInHole", 12)])
+def test_new_experts_act_in_bounds(task, action_dim):
+    """A few steps of each expert (Wipe: arm only; TwoArmPegInHole: both arms, no grippers)."""
+    env = make_env(f"robosuite:{task}?max_steps=5")
+    episode = rollout(env, make_expert(env), 0, 0)
+    assert episode.actions.shape == (5, action_dim)
+    assert np.isfinite(episode.actions).all() and (np.abs(episode.actions) <= 1.0).all()
+
+
+def test_nut_expert_starts_over_once_the_nut_is_not_in_hand():
+    env = make_env("robosuite:NutAssemblySquare?max_steps=5")
+    expert = make_expert(env)
+    obs, _ = env.reset(seed=0)
+    expert.reset(0)
+    expert._index = 3  # carrying the nut, while the hand is still where it started
+    expert.act(obs)
+    assert expert._index == 0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["Lift", "Door"])
-def test_scripted_expert_success_rate(task):
+@pytest.mark.parametrize(
+    "task,threshold",
+    # All five measured 20/20 on seeds 0-19; 0.6 is the issue's target, with room for physics changes.
+    [("Lift", 0.6), ("Door", 0.6), ("NutAssemblySquare", 0.6), ("Wipe", 0.6), ("TwoArmPegInHole", 0.6)],
+)
+def test_scripted_expert_success_rate(task, threshold):
     env = make_env(f"robosuite:{task}")
     expert = make_expert(env)
     successes = sum(bool(rollout(env, expert, seed, seed).success.any()) for seed in range(20))
-    assert successes / 20 >= 0.6
+    assert successes / 20 >= threshold
 
 
 @pytest.mark.slow
