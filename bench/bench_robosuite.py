@@ -50,7 +50,11 @@ from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
 from tdrp_cli.rl.train import TrainConfig, versions  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
-TASKS = ("Door", "Lift")
+TASKS = ("Door", "Lift", "NutAssemblySquare", "Wipe", "TwoArmPegInHole")
+# The paper's other tasks, after Door and Lift: the reward model against the sparse reward, SAC,
+# one seed, a smaller budget.
+SMALLER = {"NutAssemblySquare", "Wipe", "TwoArmPegInHole"}
+SMALLER_ARMS = ("sac-model", "sac-sparse")
 
 
 @dataclass(frozen=True)
@@ -85,7 +89,12 @@ class Scale:
     ppo: LearnerPreset = PAPER
 
     def seeds_of(self, task: str, arm: Arm) -> int:
+        if task in SMALLER and arm.key not in SMALLER_ARMS:
+            return 0
         return arm.seeds or (self.seeds or {"Door": 3}).get(task, 1)
+
+    def steps_of(self, task: str) -> int:
+        return self.steps // 2 if task in SMALLER else self.steps
 
     @classmethod
     def smoke(cls) -> Scale:
@@ -131,7 +140,7 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale) -> dict:
         "env": env_of(task, scale, dense=arm.reward == "dense"),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",
-        "timesteps": scale.steps,
+        "timesteps": scale.steps_of(task),
         "seed": seed,
         "checkpoint_every": scale.checkpoint_every,
         "vec_env": "dummy",  # one process: the other core is someone else's
@@ -203,9 +212,10 @@ def _rates(values: list[float]) -> str:
 def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[list[str], list[tuple[str, list]]]:
     """The report's table rows of one task, and the curves of each arm for its figure."""
     models = reward_models(root, task, scale)
-    marks = [m for m in (100_000, 200_000, 300_000) if m <= scale.steps] or [scale.steps]
+    steps = scale.steps_of(task)
+    marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
-    for arm in arms:
+    for arm in (a for a in arms if scale.seeds_of(task, a)):
         runs = [_finished(root, task, arm, s, scale, models) for s in range(scale.seeds_of(task, arm))]
         runs = [r for r in runs if r is not None]
         if not runs:
@@ -245,7 +255,7 @@ def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[lis
 def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, data in curves:
-        grid, ys = on_grid(data, scale.steps)
+        grid, ys = on_grid(data, scale.steps_of(task))
         ax.plot(grid, ys.mean(0), label=f"{label} ({len(data)})")
         if len(data) > 1:
             ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
