@@ -5,14 +5,17 @@
 - write under a temporary name and rename when complete, so a kill never leaves half a file and
   a failed write never replaces a good one (the temporary file is removed);
 - a versioned `torch.save` of tensors and primitives only, read back with `weights_only=True`,
-  so loading a file can never run code.
+  so loading a file can never run code;
+- every field of a file read back is checked (type, shape, range, finite: `FileFields`), so a
+  damaged or edited file is one line naming the file and the field, never a traceback later.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -90,3 +93,125 @@ def read_torch_file(path: Path, kind: str, fmt: str, version: int) -> dict[str, 
             f"{path}: {kind} format version {payload.get('version')}, this tdrp reads version {version}"
         )
     return payload
+
+
+MISSING: Any = object()  # a required field: no default
+
+
+def _described(value: Any) -> str:
+    text = repr(value)
+    return f"{text[:40]}{'...' if len(text) > 40 else ''} (type {type(value).__name__})"
+
+
+def _range_problem(value: float, minimum: float | None, maximum: float | None, above: float | None) -> str | None:
+    """What is wrong with `value` against [minimum, maximum] (or (above, maximum]), or None."""
+    too_low = (above is not None and not value > above) or (minimum is not None and not value >= minimum)
+    if not too_low and (maximum is None or value <= maximum):
+        return None
+    low = f"({above:g}" if above is not None else f"[{minimum:g}" if minimum is not None else None
+    if low is not None and maximum is not None:
+        return f"must be in {low}, {maximum:g}]"
+    if low is not None:
+        return f"must be {'>' if above is not None else '>='} {low[1:]}"
+    return f"must be <= {maximum:g}"
+
+
+class FileFields:
+    """The fields of a loaded file, each read with its type, shape, range and finiteness checked:
+    a bad field is one line naming the file, the field and what is wrong, never a traceback later.
+
+    `prefix` names a nested mapping in the messages (e.g. `encoder.config.`)."""
+
+    def __init__(self, payload: Any, path: Path, kind: str, prefix: str = ""):
+        self.path, self.kind, self.prefix = path, kind, prefix
+        if not isinstance(payload, Mapping):
+            raise self.fail("", f"is {_described(payload)}, not a mapping", whole=True)
+        self.payload = payload
+
+    def fail(self, key: str, problem: str, whole: bool = False) -> ModelFileError:
+        name = self.prefix.rstrip(".") if whole else f"{self.prefix}{key}"
+        return ModelFileError(f"{self.path}: malformed {self.kind}: {name or 'the file'} {problem}")
+
+    def _value(self, key: str, default: Any) -> tuple[Any, bool]:
+        """The field's value and True, or (`default`, False) if it is absent and may be."""
+        if key in self.payload:
+            return self.payload[key], True
+        if default is MISSING:
+            raise self.fail(key, "is missing")
+        return default, False
+
+    def nested(self, key: str, default: Any = MISSING) -> FileFields:
+        """A mapping field, itself read field by field."""
+        value, given = self._value(key, default)
+        if not given:
+            value = {}
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"is {_described(value)}, not a mapping")
+        return FileFields(value, self.path, self.kind, f"{self.prefix}{key}.")
+
+    def number(
+        self,
+        key: str,
+        *,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        above: float | None = None,
+        default: Any = MISSING,
+    ) -> float:
+        """A finite int or float (never a bool or a string), in range."""
+        value, given = self._value(key, default)
+        if not given:
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"is {_described(value)}, not a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.fail(key, f"is {value}, not a finite number")
+        problem = _range_problem(value, minimum, maximum, above)
+        if problem:
+            raise self.fail(key, f"is {value:g}, {problem}")
+        return value
+
+    def integer(self, key: str, *, minimum: int | None = None, default: Any = MISSING) -> int:
+        value, given = self._value(key, default)
+        if not given:
+            return value
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"is {_described(value)}, not an integer")
+        if minimum is not None and value < minimum:
+            raise self.fail(key, f"is {value}, must be >= {minimum}")
+        return value
+
+    def text(self, key: str, choices: tuple[str, ...] | None = None, default: Any = MISSING) -> str:
+        value, given = self._value(key, default)
+        if not given:
+            return value
+        if not isinstance(value, str):
+            raise self.fail(key, f"is {_described(value)}, not a string")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"is {value!r}, expected one of {', '.join(choices)}")
+        return value
+
+    def tensor(self, key: str, shape: tuple[int | None, ...] | None = None, *, optional: bool = False):
+        """A finite floating-point tensor of `shape` (None: any size on that axis; `shape` None:
+        any shape), every axis non-empty; None if `optional` and absent or None."""
+        import torch
+
+        value, _ = self._value(key, None if optional else MISSING)
+        if value is None and optional:
+            return None
+        if not isinstance(value, torch.Tensor):
+            raise self.fail(key, f"is {_described(value)}, not a tensor")
+        if not (value.is_floating_point() or (shape is None and not value.is_complex())):
+            raise self.fail(key, f"is a {value.dtype} tensor, not a floating-point one")
+        if shape is not None:
+            wanted = ", ".join("N" if n is None else str(n) for n in shape) + ("," if len(shape) == 1 else "")
+            fits = value.dim() == len(shape) and all(n in (None, m) for n, m in zip(shape, value.shape, strict=True))
+            if not fits:
+                raise self.fail(key, f"has shape {tuple(value.shape)}, expected ({wanted})")
+            if value.numel() == 0:
+                raise self.fail(key, f"has shape {tuple(value.shape)}: empty")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise self.fail(key, f"has {bad} NaN or inf value{'s' if bad != 1 else ''}")
+        return value

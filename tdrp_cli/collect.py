@@ -26,6 +26,7 @@ from tdrp_cli.artifacts import check_parent
 from tdrp_cli.data.schema import DatasetMeta
 from tdrp_cli.data.writer import TrajectoryWriter, active_path
 from tdrp_cli.envs import make_env, parse_env_spec
+from tdrp_cli.envs.spec import MAX_PROCESSES, MAX_STEPS
 from tdrp_cli.errors import OptionError
 from tdrp_cli.rollout import StopFlag, episode_seed, make_policy, rollout
 
@@ -44,10 +45,10 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise OptionError(f"--episodes must be >= 1, got {self.episodes}")
-        if self.num_envs < 1:
-            raise OptionError(f"--num-envs must be >= 1, got {self.num_envs}")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise OptionError(f"--max-steps must be >= 1, got {self.max_steps}")
+        if not 1 <= self.num_envs <= MAX_PROCESSES:
+            raise OptionError(f"--num-envs must be in 1..{MAX_PROCESSES} (one process each), got {self.num_envs}")
+        if self.max_steps is not None and not 1 <= self.max_steps <= MAX_STEPS:
+            raise OptionError(f"--max-steps must be in 1..{MAX_STEPS}, got {self.max_steps}")
         if self.seed < 0:
             raise OptionError(f"--seed must be >= 0, got {self.seed}")
 

@@ -29,3 +29,16 @@ class PolicyError(TdrpError):
 
 class ModelFileError(TdrpError):
     """An encoder, goals or reward-model file that cannot be read or is of another kind."""
+
+
+class NonFiniteDataError(DatasetError):
+    """A dataset whose observations, actions, rewards or final states hold NaN or inf."""
+
+
+class TrainingError(TdrpError):
+    """A fit that cannot give a usable result: a loss or weights that became NaN or inf."""
+
+
+class TdrpWarning(UserWarning):
+    """Something the user should know that does not stop the command (a file given twice, episodes
+    dropped); the CLI prints each as one `tdrp: warning:` line on stderr."""

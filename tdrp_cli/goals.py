@@ -14,15 +14,24 @@ import numpy as np
 import torch
 from sklearn.cluster import KMeans
 
-from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
+from tdrp_cli.artifacts import FileFields, atomic_torch_save, read_torch_file
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.io import encoder_fingerprint
 from tdrp_cli.encoder.model import Encoder
-from tdrp_cli.errors import DatasetError, ModelFileError, OptionError
+from tdrp_cli.errors import DatasetError, OptionError
 
 GOALS_FORMAT = "tdrp.goals"
 GOALS_VERSION = 1
 SOURCES = ("final", "initial")
+MODES = ("goal", "chain")  # what a goal set from each source is for: the task's goal, or the next skill
+
+
+def check_goal_options(source: str, clusters: int) -> None:
+    """`--from` and `--clusters`, checked before any file is read."""
+    if source not in SOURCES:
+        raise OptionError(f"--from {source!r}: expected one of {', '.join(SOURCES)}")
+    if clusters < 1:
+        raise OptionError(f"--clusters must be >= 1, got {clusters}")
 
 
 def fit_centres(embeddings: np.ndarray, clusters: int, seed: int = 0) -> np.ndarray:
@@ -32,6 +41,8 @@ def fit_centres(embeddings: np.ndarray, clusters: int, seed: int = 0) -> np.ndar
         raise OptionError(f"--clusters must be >= 1, got {clusters}")
     if len(embeddings) == 0:
         raise DatasetError("no goal states to cluster")
+    if not np.isfinite(embeddings).all():  # a finite encoder of finite data gives none; say so if it does
+        raise DatasetError("the encoder maps some goal states to NaN or inf (values beyond its float range?)")
     distinct = len(np.unique(embeddings, axis=0))
     k = min(clusters, distinct)
     model = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(embeddings.astype(np.float64))
@@ -73,7 +84,7 @@ class GoalSet:
 
     @property
     def mode(self) -> str:
-        return "goal" if self.source == "final" else "chain"
+        return MODES[SOURCES.index(self.source)]
 
     def save(self, path: Path) -> None:
         atomic_torch_save(
@@ -94,20 +105,23 @@ class GoalSet:
 
     @classmethod
     def load(cls, path: Path) -> GoalSet:
-        payload = read_torch_file(path, "tdrp goals", GOALS_FORMAT, GOALS_VERSION)
-        try:
-            states = payload.get("goal_states")
-            return cls(
-                payload["centres"].numpy(),
-                payload["source"],
-                payload["encoder_fingerprint"],
-                int(payload["states"]),
-                float(payload["start_distance"]),
-                payload["env_spec"],
-                states.numpy() if states is not None else None,
-            )
-        except (KeyError, AttributeError, TypeError) as exc:
-            raise ModelFileError(f"{path}: malformed goals file ({exc})") from None
+        """Every field checked (type, shape, finite): a bad one is one line naming it."""
+        fields = FileFields(read_torch_file(path, "tdrp goals", GOALS_FORMAT, GOALS_VERSION), path, "goals file")
+        centres = fields.tensor("centres", (None, None))
+        source = fields.text("source", SOURCES)
+        mode = fields.text("mode", MODES, default=None)
+        if mode is not None and mode != MODES[SOURCES.index(source)]:
+            raise fields.fail("mode", f"is {mode!r}, but the centres are from the {source} states")
+        states = fields.tensor("goal_states", (None, None), optional=True)
+        return cls(
+            centres.float().numpy(),
+            source,
+            fields.text("encoder_fingerprint"),
+            fields.integer("states", minimum=1),
+            fields.number("start_distance", minimum=0),
+            fields.text("env_spec"),
+            states.float().numpy() if states is not None else None,
+        )
 
 
 def cluster_goals(

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -15,7 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 from typer.core import TyperGroup
 
 from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
-from tdrp_cli.errors import OptionError, TdrpError
+from tdrp_cli.errors import NonFiniteDataError, OptionError, TdrpError, TdrpWarning
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -33,6 +35,13 @@ DataArg = Annotated[
     list[Path], typer.Argument(help="Dataset: MCAP files, directories of shards, or globs.", show_default=False)
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")]
+DropNonFiniteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--drop-nonfinite",
+        help="Leave out the episodes holding NaN or inf (one warning counts them) instead of refusing the data.",
+    ),
+]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")]
 
 
@@ -46,6 +55,26 @@ def fail(message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A library warning (`TdrpWarning`) as one line on stderr, from one rank under torchrun."""
+    if not issubclass(category, TdrpWarning):
+        _default_show_warning(message, category, filename, lineno, file, line)
+    elif os.environ.get("RANK", "0") == "0":
+        click_utils.echo(f"tdrp: warning: {message}", err=True)
+
+
+_default_show_warning = warnings.showwarning
+
+
+@contextlib.contextmanager
+def drop_hint() -> Iterator[None]:
+    """Non-finite data refused by a command that has --drop-nonfinite says so."""
+    try:
+        yield
+    except NonFiniteDataError as exc:
+        raise NonFiniteDataError(f"{exc}; pass --drop-nonfinite to leave them out") from None
+
+
 class TdrpGroup(TyperGroup):
     """Turns library errors and usage errors into one line on stderr and exit code 2.
 
@@ -53,6 +82,12 @@ class TdrpGroup(TyperGroup):
     """
 
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", TdrpWarning)  # each one, not once per line of code
+            warnings.showwarning = _show_warning
+            self._main(*args, **kwargs)
+
+    def _main(self, *args: Any, **kwargs: Any) -> None:
         try:
             result = super().main(*args, standalone_mode=False, **kwargs)
         except TdrpError as exc:
@@ -88,12 +123,24 @@ def print_json(data: dict[str, Any]) -> None:
     typer.echo(json.dumps(data, sort_keys=False, default=str))
 
 
+class _Bar(Progress):
+    """A bar that vanishes when stopped by an error, so the error's line is the one left on stderr."""
+
+    def stop(self) -> None:
+        if not self.live.is_started:  # never shown (bad input): print nothing, not even a newline
+            return
+        failure = sys.exc_info()[0]
+        if failure is not None and not issubclass(failure, KeyboardInterrupt):
+            self.live.transient = True
+        super().stop()
+
+
 def progress_bar(*fields: str) -> Progress:
     """A rich progress bar on stderr, with extra text columns from task fields."""
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn()]
     columns += [TextColumn(f"{{task.fields[{name}]}}") for name in fields]
     columns.append(TimeElapsedColumn())
-    return Progress(*columns, console=stderr)
+    return _Bar(*columns, console=stderr)
 
 
 def deferred_progress(description: str, total: int, **fields: str) -> tuple[Progress, TaskID, Callable[[], None]]:

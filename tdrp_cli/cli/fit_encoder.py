@@ -5,6 +5,7 @@ encoder/objectives/, so it cannot drift from what the library does."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -21,6 +22,7 @@ from tdrp_cli.cli._common import (
     print_json,
 )
 from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, METHODS
+from tdrp_cli.errors import OptionError
 
 
 def _listed(names: list[str]) -> str:
@@ -80,6 +82,8 @@ def fit_encoder_command(
     from tdrp_cli.encoder.fit import EpochReport, FitConfig
     from tdrp_cli.encoder.train import fit_and_save
 
+    if not math.isfinite(lr):  # FitConfig checks lr > 0 (inf passes); an inf rate gives NaN weights at once
+        raise OptionError(f"--lr must be a finite number, got {lr}")
     config = FitConfig(
         step=step,
         dim=dim,

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import DataArg, ForceOpt, JsonOpt, check_new_output, print_json
+from tdrp_cli.cli._common import DataArg, DropNonFiniteOpt, ForceOpt, JsonOpt, check_new_output, drop_hint, print_json
 
 
 def goals_command(
@@ -22,17 +22,21 @@ def goals_command(
     ] = "final",
     clusters: Annotated[int, typer.Option(help="k-means clusters (at most one per distinct state).")] = 10,
     seed: Annotated[int, typer.Option(help="k-means seed.")] = 0,
+    drop_nonfinite: DropNonFiniteOpt = False,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Encode goal states with the encoder and cluster them with k-means."""
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
-    from tdrp_cli.goals import make_goals
+    from tdrp_cli.goals import check_goal_options, make_goals
 
+    check_goal_options(source, clusters)
     check_new_output(output, force)
     model, _ = load_encoder(encoder)
-    goals = make_goals(model, load_dataset(data), source, clusters, seed)
+    with drop_hint():
+        dataset = load_dataset(data, nonfinite="drop" if drop_nonfinite else "error")
+    goals = make_goals(model, dataset, source, clusters, seed)
     goals.save(output)
     result = {
         "output": str(output),

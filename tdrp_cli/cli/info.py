@@ -9,7 +9,8 @@ from tdrp_cli.cli._common import DataArg, JsonOpt, print_json
 
 def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
     """Shards, episodes, steps, success rate, lengths, returns, dims, env spec, policy; for a maze,
-    the path ratio of its layout (shortest path / straight line from start to goal)."""
+    the path ratio of its layout (shortest path / straight line from start to goal). Episodes holding
+    NaN or inf are counted, not refused; the mean return is over the finite returns."""
     from tdrp_cli.data.summary import summarize
 
     summary = summarize(data)
@@ -33,5 +34,15 @@ def info_command(data: DataArg, json_out: JsonOpt = False) -> None:
     if summary.maze_ratios:  # after the policy
         ratios = ", ".join(f"{r:.2f}" for r in summary.maze_ratios)
         rows.insert(10, ("path ratio", f"{ratios} (maze: shortest path / straight line, start to goal)"))
+    if summary.nonfinite_episodes:
+        rows.insert(
+            6,
+            (
+                "non-finite",
+                f"{summary.nonfinite_episodes} episode{'s' * (summary.nonfinite_episodes != 1)} with NaN or inf "
+                f"(the first: {summary.first_nonfinite}); other commands refuse them (fit-encoder, goals and "
+                "train --online-data take --drop-nonfinite)",
+            ),
+        )
     for key, value in rows:
         typer.echo(f"{key:<15}{value}")

@@ -34,6 +34,12 @@ def shape_command(
     json_out: JsonOpt = False,
 ) -> None:
     """Emit the reward model r' = R(s,a) - lambda * min_k ||phi(s) - c_k||."""
+    from tdrp_cli.reward.interface import check_shaping_options
+
+    if explain and episodes < 1:
+        raise OptionError(f"--episodes must be >= 1, got {episodes}")
+    if not explain:
+        check_shaping_options(lam, form, gamma)  # before any file is read
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.reward.model import RewardModel
     from tdrp_cli.reward.shape import explain as explain_episodes

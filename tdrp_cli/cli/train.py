@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, deferred_progress, parse_sizes, print_json
+from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, deferred_progress, drop_hint, parse_sizes, print_json
 from tdrp_cli.rl.presets import settings
 
 LEARNER_SETTINGS = settings()
@@ -46,6 +46,14 @@ def _train(
             help="Logged episodes the online encoder trains on beside the policy's (repeatable).", show_default=False
         ),
     ] = None,
+    drop_nonfinite: Annotated[
+        bool,
+        typer.Option(
+            "--drop-nonfinite",
+            help="Leave out the --online-data episodes holding NaN or inf (a warning counts them) instead of "
+            "refusing the data.",
+        ),
+    ] = False,
     init_policy: Annotated[Path | None, typer.Option(help="Start from this policy (skill chaining).")] = None,
     checkpoint_every: Annotated[int, typer.Option(help="Env steps between checkpoints.")] = 50_000,
     vec_env: Annotated[str, typer.Option(help="subproc (SubprocVecEnv), dummy (one process) or auto.")] = "auto",
@@ -77,7 +85,11 @@ def _train(
         online=online,
         online_options={
             k: v
-            for k, v in (("method", online_method), ("data", [str(p) for p in online_data or []] or None))
+            for k, v in (
+                ("method", online_method),
+                ("data", [str(p) for p in online_data or []] or None),
+                ("drop_nonfinite", drop_nonfinite or None),
+            )
             if v is not None
         },
         checkpoint_every=checkpoint_every,
@@ -95,7 +107,8 @@ def _train(
         )
 
     try:
-        summary = train(config, on_progress, on_start)
+        with drop_hint():
+            summary = train(config, on_progress, on_start)
     finally:
         bar.stop()
     _report(summary, json_out)

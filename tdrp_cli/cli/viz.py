@@ -39,6 +39,8 @@ def viz_command(
     data_paths = [p for p in paths if p.suffix != ".pt"]
     if not encoder_paths or not data_paths:
         raise OptionError("viz takes one or more encoder files (.pt) followed by the dataset")
+    if episodes < 1:
+        raise OptionError(f"--episodes must be >= 1, got {episodes}")
     if output.suffix.lower() != ".png":
         raise OptionError(f"{output}: the figure is written as PNG; name it .png")
     check_new_output(output, force)
@@ -47,6 +49,10 @@ def viz_command(
         model, header = load_encoder(path)
         encoders.append((_label(path, header), model))
     data = load_dataset(data_paths)
+    for path, (_, model) in zip(encoder_paths, encoders, strict=True):
+        if model.config.obs_dim != data.obs.shape[1]:
+            width = model.config.obs_dim
+            raise OptionError(f"{data.shards[0]}: {data.obs.shape[1]}-d observations, {path} takes {width}")
     if landscape:
         maze = parse_env_spec(env) if env else dataset_layout(data)
         if maze is None:

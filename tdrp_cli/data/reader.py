@@ -10,6 +10,7 @@ from __future__ import annotations
 import glob
 import io
 import struct
+import warnings
 import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ from tdrp_cli.data.schema import (
     message_classes,
 )
 from tdrp_cli.data.writer import ACTIVE_SUFFIX
-from tdrp_cli.errors import DatasetError, TruncatedDatasetError
+from tdrp_cli.errors import DatasetError, NonFiniteDataError, TdrpWarning, TruncatedDatasetError
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
 
@@ -169,7 +170,21 @@ def resolve_paths(paths: Sequence[str | Path]) -> list[Path]:
             raise DatasetError(f"{path}: no such file or directory")
     if not found:
         raise DatasetError("no dataset given")
-    return found
+    return _once(found)
+
+
+def _once(paths: list[Path]) -> list[Path]:
+    """Each file once, in the order first given: a file named twice (itself, through a directory,
+    a glob or a link) would count its episodes twice."""
+    seen: dict[Path, Path] = {}
+    for path in paths:
+        key = path.resolve()
+        if key in seen:
+            again = f"{path} (the same file as {seen[key]})" if path != seen[key] else str(path)
+            warnings.warn(f"{again}: given twice; read once", TdrpWarning, stacklevel=3)
+        else:
+            seen[key] = path
+    return list(seen.values())
 
 
 def _summary(reader: SeekingReader) -> Summary | None:
@@ -225,6 +240,15 @@ class ShardDecoder:
 
     def _fail(self, problem: str) -> DatasetError:
         return DatasetError(f"{self.path}: {problem}")
+
+    def read_meta(self) -> DatasetMeta:
+        """The shard's metadata, reading no further than its first data."""
+        items = self.items()
+        try:
+            next(items, None)
+        finally:
+            items.close()
+        return self.meta
 
     def items(self) -> Iterator[np.ndarray | EpisodeSummary]:
         """Yields step record arrays (the layout's dtype) and `EpisodeSummary`s, in file order."""
@@ -451,20 +475,132 @@ def _episode(summary: EpisodeSummary, steps: np.ndarray) -> Episode:
     )
 
 
-def iter_episodes(paths: Sequence[str | Path]) -> Iterator[Episode]:
-    """Stream episodes of a dataset (file, directory or glob) without loading it whole."""
-    for path in resolve_paths(paths):
-        for _, episode in iter_shard_episodes(path):
-            yield episode
+NONFINITE = ("error", "drop", "keep")  # what the readers do with an episode holding NaN or inf
 
 
-def _check_compatible(first: DatasetMeta, first_path: Path, meta: DatasetMeta, path: Path) -> None:
-    """Shards of one dataset must share their obs and action dims."""
+def _check_nonfinite_mode(nonfinite: str) -> None:
+    if nonfinite not in NONFINITE:
+        raise ValueError(f"nonfinite={nonfinite!r}: expected one of {', '.join(NONFINITE)}")
+
+
+def episode_nonfinite(episode: Episode) -> list[str]:
+    """The fields of one episode that hold NaN or inf (none: an empty list)."""
+    fields = {
+        "obs": episode.obs,
+        "actions": episode.actions,
+        "rewards": episode.rewards,
+        "final_obs": episode.summary.final_obs,
+        "episode return": np.float64(episode.summary.episode_return),
+    }
+    return [name for name, values in fields.items() if not np.isfinite(values).all()]
+
+
+def iter_episodes(paths: Sequence[str | Path], nonfinite: str = "error") -> Iterator[Episode]:
+    """Stream episodes of a dataset (file, directory or glob) without loading it whole.
+
+    Each file is read once and the files must be of one dataset (`check_compatible`). An episode
+    holding NaN or inf stops the stream with a `NonFiniteDataError` (`nonfinite="error"`: the
+    episodes before it have been yielded, the ones after it are not counted), is skipped
+    (`"drop"`: one warning at the end gives the count) or is yielded as it is (`"keep"`)."""
+    _check_nonfinite_mode(nonfinite)
+    dropped: list[tuple[Path, int]] = []
+    try:
+        for path, _ in shard_metas(resolve_paths(paths)):
+            for _, episode in iter_shard_episodes(path):
+                problem = episode_nonfinite(episode) if nonfinite != "keep" else []
+                if not problem:
+                    yield episode
+                elif nonfinite == "drop":
+                    dropped.append((path, episode.summary.episode))
+                else:
+                    raise NonFiniteDataError(
+                        f"{path}: NaN or inf in the {', '.join(problem)} of episode {episode.summary.episode}"
+                    )
+    finally:
+        if dropped:
+            path, first = dropped[0]
+            warnings.warn(
+                f"{path}: dropped {len(dropped)} episode{'s' * (len(dropped) != 1)} holding NaN or inf "
+                f"(the first: episode {first})",
+                TdrpWarning,
+                stacklevel=2,
+            )
+
+
+def _env_name(spec: str) -> tuple[str, str]:
+    """The family and name of an env spec, its options left out."""
+    from tdrp_cli.envs.spec import parse_env_spec  # here: only for specs that differ in their text
+    from tdrp_cli.errors import EnvSpecError
+
+    try:
+        parsed = parse_env_spec(spec)
+    except EnvSpecError:  # a foreign writer's spec: compare its text before the options
+        return ("", spec.partition("?")[0])
+    return parsed.family, parsed.name
+
+
+def _first_difference(first: Sequence[str], other: Sequence[str]) -> str:
+    at = next((i for i, (a, b) in enumerate(zip(first, other, strict=False)) if a != b), min(len(first), len(other)))
+    mine = repr(other[at]) if at < len(other) else "nothing"
+    theirs = repr(first[at]) if at < len(first) else "nothing"
+    return f"at {at}: {mine}, there {theirs}"
+
+
+def _incompatibility(first: DatasetMeta, first_path: Path, meta: DatasetMeta) -> str | None:
+    """Why a shard cannot be read with the first one, or None. The env must be the same (family
+    and name; for maze data with a recorded layout, the same layout, whatever its name); its
+    options may differ (start=random beside start=fixed, another time limit), since whatever
+    changes the observation itself changes the dims or the names, which must match too."""
+    if meta.format_version != first.format_version:
+        return f"tdrp format version {meta.format_version}, {first_path} version {first.format_version}"
     if (meta.obs_dim, meta.action_dim) != (first.obs_dim, first.action_dim):
-        raise DatasetError(
-            f"{path}: obs/action dims {meta.obs_dim}/{meta.action_dim} differ from "
-            f"{first_path} ({first.obs_dim}/{first.action_dim})"
-        )
+        return f"obs/action dims {meta.obs_dim}/{meta.action_dim}, {first_path} {first.obs_dim}/{first.action_dim}"
+    layouts = bool(meta.maze_rows and first.maze_rows)  # maze data: its layout is the env, whatever its name
+    if layouts:
+        same_env = list(meta.maze_rows) == list(first.maze_rows)
+    else:
+        same_env = meta.env_spec == first.env_spec or _env_name(meta.env_spec) == _env_name(first.env_spec)
+    if not same_env:
+        why = "another maze layout" if layouts else "another env; only the options after '?' may differ"
+        return f"recorded on {meta.env_spec}, {first_path} on {first.env_spec} ({why})"
+    for what, mine, theirs in (
+        ("observation", meta.obs_names, first.obs_names),
+        ("action", meta.action_names, first.action_names),
+    ):
+        if list(mine) != list(theirs):
+            return f"{what} names differ from {first_path}'s ({_first_difference(theirs, mine)})"
+    return None
+
+
+def check_compatible(first: DatasetMeta, first_path: Path, meta: DatasetMeta, path: Path) -> None:
+    """Shards read as one dataset must share the format version, the obs and action dims and
+    names, and the env (see `_incompatibility`); the odd one out is named."""
+    problem = _incompatibility(first, first_path, meta)
+    if problem is not None:
+        raise DatasetError(f"{path}: {problem}: files read together must match")
+
+
+def shard_metas(shards: Sequence[Path]) -> list[tuple[Path, DatasetMeta]]:
+    """Each shard's metadata, read before any of its data: a shard given again under another name
+    (the same dataset id and shard number: a copy) is left out with a warning, and every shard
+    is checked against the first (`check_compatible`)."""
+    out: list[tuple[Path, DatasetMeta]] = []
+    seen: dict[tuple[str, int], Path] = {}
+    for path in shards:
+        meta = ShardDecoder(path).read_meta()
+        key = (meta.dataset_id, meta.shard)
+        if meta.dataset_id and key in seen:
+            warnings.warn(
+                f"{path}: the same shard as {seen[key]} (dataset {meta.dataset_id}, shard {meta.shard}); read once",
+                TdrpWarning,
+                stacklevel=3,
+            )
+            continue
+        seen[key] = path
+        if out:
+            check_compatible(out[0][1], out[0][0], meta, path)
+        out.append((path, meta))
+    return out
 
 
 _COLUMNS = (
@@ -501,31 +637,40 @@ class _Columns:
         return {name: array[: self.n] for name, array in self.arrays.items()}
 
 
-def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
-    """Load a dataset (file, directory or glob of shards) into contiguous arrays."""
+def load_dataset(paths: Sequence[str | Path] | str | Path, nonfinite: str = "error") -> Dataset:
+    """Load a dataset (file, directory or glob of shards) into contiguous arrays.
+
+    Each file is read once and the files must be of one dataset (`check_compatible`). Every
+    value is checked to be finite, in one vectorised pass: episodes holding NaN or inf raise a
+    `NonFiniteDataError` naming the shard and the first of them and counting them
+    (`nonfinite="error"`), are left out with a warning that counts them (`"drop"`), or are kept
+    (`"keep"`, for a caller that checks them itself)."""
+    _check_nonfinite_mode(nonfinite)
     if isinstance(paths, (str, Path)):
         paths = [paths]
-    shards = resolve_paths(paths)
+    shards = [path for path, _ in shard_metas(resolve_paths(paths))]
     counts = [step_count(path) for path in shards]
     capacity = sum(counts) if all(c is not None for c in counts) else 4096
     columns: _Columns | None = None
     summaries: list[EpisodeSummary] = []
     metas: list[DatasetMeta] = []
+    per_shard: list[int] = []
     for path in shards:
         decoder = ShardDecoder(path)
+        before = len(summaries)
         for summary, steps in _episode_steps(path, decoder):
             if columns is None:
                 columns = _Columns(decoder.layout, capacity)
             columns.add(steps)
             summaries.append(summary)
         metas.append(decoder.meta)
-        _check_compatible(metas[0], shards[0], decoder.meta, path)
+        per_shard.append(len(summaries) - before)
     meta = metas[0]
     if columns is None:
         columns = _Columns(StepLayout(meta.obs_dim, meta.action_dim), 0)
     lengths = np.array([s.length for s in summaries], dtype=np.int64)
     starts = episode_offsets(lengths)
-    return Dataset(
+    data = Dataset(
         **columns.result(),
         episode_starts=starts,
         episode_lengths=lengths,
@@ -539,3 +684,58 @@ def load_dataset(paths: Sequence[str | Path] | str | Path) -> Dataset:
         shards=tuple(shards),
         metas=tuple(metas),
     )
+    if nonfinite == "keep":
+        return data
+    bad = nonfinite_episodes(data)
+    if not bad:
+        return data
+    return _without_nonfinite(data, bad, np.repeat(np.arange(len(shards)), per_shard), nonfinite)
+
+
+_BLOCK = 1 << 16  # rows checked at a time: no temporary the size of the data
+
+
+def _bad_rows(array: np.ndarray) -> np.ndarray:
+    """Indices of the rows of `array` that hold NaN or inf."""
+    bad = []
+    for first in range(0, len(array), _BLOCK):
+        finite = np.isfinite(array[first : first + _BLOCK])
+        if not finite.all():
+            rows = finite.reshape(len(finite), -1).all(axis=1)
+            bad.append(first + np.flatnonzero(~rows))
+    return np.concatenate(bad) if bad else np.zeros(0, np.int64)
+
+
+def nonfinite_episodes(data: Dataset) -> dict[str, np.ndarray]:
+    """For each field holding NaN or inf, the sorted indices of the episodes whose values do."""
+    out = {}
+    for name in ("obs", "actions", "rewards"):
+        rows = _bad_rows(getattr(data, name))
+        if len(rows):
+            out[name] = np.unique(np.searchsorted(data.episode_starts, rows, side="right") - 1)
+    for name, values in (("final_obs", data.final_obs), ("episode return", data.episode_returns)):
+        episodes = _bad_rows(values)
+        if len(episodes):
+            out[name] = episodes
+    return out
+
+
+def _without_nonfinite(data: Dataset, bad: dict[str, np.ndarray], shard_of: np.ndarray, nonfinite: str) -> Dataset:
+    episodes = np.unique(np.concatenate(list(bad.values())))
+    first = int(episodes[0])
+    fields = ", ".join(name for name, found in bad.items() if first in found)
+    where = data.shards[shard_of[first]]
+    spread = len(np.unique(shard_of[episodes]))
+    count = f"{len(episodes)} of {data.num_episodes} episodes" + (f" in {spread} shards" if spread > 1 else "")
+    first_text = f"episode {data.episode_ids[first]}"
+    if nonfinite == "error":
+        verb = "holds" if len(episodes) == 1 else "hold"
+        raise NonFiniteDataError(f"{where}: NaN or inf in the {fields} of {first_text}; {count} {verb} some")
+    if len(episodes) == data.num_episodes:
+        raise NonFiniteDataError(f"{where}: every episode holds NaN or inf (the first: {first_text}, in its {fields})")
+    warnings.warn(
+        f"{where}: dropped {count} holding NaN or inf (the first: {first_text}, in its {fields})",
+        TdrpWarning,
+        stacklevel=3,
+    )
+    return data.subset(np.setdiff1d(np.arange(data.num_episodes), episodes))

@@ -20,6 +20,7 @@ from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder import objectives
 from tdrp_cli.encoder.distributed import rank_and_world
 from tdrp_cli.encoder.episodes import EpisodeStates  # also imported from here by the callers
+from tdrp_cli.encoder.finite import check_finite_epoch
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, Objective, check_world
 from tdrp_cli.errors import DatasetError, OptionError
@@ -197,6 +198,7 @@ class Trainer:
             started = time.perf_counter()
             train_loss = self.train_epoch(None if cap is None else cap - self.updates)
             report = EpochReport(epoch, self.config.epochs, train_loss, self.val_loss(), time.perf_counter() - started)
+            check_finite_epoch(report, self.config.method)
             history.append(report)
             if on_epoch is not None:
                 on_epoch(report)

@@ -9,9 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from tdrp_cli import __version__
-from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
-from tdrp_cli.encoder.model import Encoder, EncoderConfig
-from tdrp_cli.errors import ModelFileError
+from tdrp_cli.artifacts import FileFields, atomic_torch_save, read_torch_file
+from tdrp_cli.encoder.model import ACTIVATIONS, Encoder, EncoderConfig
 
 ENCODER_FORMAT = "tdrp.encoder"
 ENCODER_VERSION = 1
@@ -45,19 +44,55 @@ def save_encoder(path: Path, encoder: Encoder, method: str, train: dict, data: d
     )
 
 
-def encoder_from_payload(payload: dict[str, Any], path: Path) -> Encoder:
+def _config(fields: FileFields) -> EncoderConfig:
+    config = fields.nested("config")
+    hidden = config.payload.get("hidden")
+    if not isinstance(hidden, (list, tuple)) or any(isinstance(h, bool) or not isinstance(h, int) for h in hidden):
+        raise config.fail("hidden", f"is {hidden!r}, not a list of integers")
     try:
-        config = EncoderConfig(**{**payload["config"], "hidden": tuple(payload["config"]["hidden"])})
-        encoder = Encoder(config)
-        encoder.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise ModelFileError(f"{path}: malformed encoder ({str(exc).splitlines()[0][:160]})") from None
+        return EncoderConfig(
+            obs_dim=config.integer("obs_dim", minimum=1),
+            dim=config.integer("dim", minimum=1),
+            hidden=tuple(hidden),
+            activation=config.text("activation", tuple(ACTIVATIONS)),
+            kind=config.text("kind", ("mlp", "identity")),
+        )
+    except ValueError as exc:  # the config's own rules (sizes >= 1)
+        raise config.fail("", str(exc), whole=True) from None
+
+
+def encoder_from_payload(payload: Any, path: Path, kind: str = "encoder file", prefix: str = "") -> Encoder:
+    """The encoder of a file's payload (an encoder file, or a reward model's `encoder` entry, whose
+    fields are named with `prefix`): the config's fields typed, every tensor of the state dict
+    finite, the normaliser's std > 0."""
+    fields = FileFields(payload, path, kind, prefix)
+    encoder = Encoder(_config(fields))
+    weights = fields.nested("state_dict")
+    state = {key: weights.tensor(key) for key in weights.payload}
+    if "obs_std" in state and not bool((state["obs_std"] > 0).all()):
+        raise weights.fail("obs_std", "holds values <= 0 (a normaliser divides by it)")
+    expected = encoder.state_dict()
+    for key in (*expected, *state):
+        if key not in state:
+            raise weights.fail(key, "is missing")
+        if key not in expected:
+            raise weights.fail(key, "is not a tensor of an encoder with this config")
+        if state[key].shape != expected[key].shape:
+            raise weights.fail(key, f"has shape {tuple(state[key].shape)}, expected {tuple(expected[key].shape)}")
+    encoder.load_state_dict(state)
     encoder.eval()
     return encoder
 
 
 def load_encoder(path: str | Path) -> tuple[Encoder, dict[str, Any]]:
-    """The encoder and its header (method, train config, data summary, metrics)."""
+    """The encoder and its header (method, train config, data summary, metrics), every field the
+    commands read from the header checked too."""
     path = Path(path)
     payload = read_torch_file(path, "tdrp encoder", ENCODER_FORMAT, ENCODER_VERSION)
-    return encoder_from_payload(payload, path), payload
+    encoder = encoder_from_payload(payload, path)
+    fields = FileFields(payload, path, "encoder file")
+    fields.text("method", default="tdrp")
+    fields.nested("train", default={}).integer("step", minimum=0, default=0)
+    fields.nested("data", default={}).text("env_spec", default="")
+    fields.nested("metrics", default={})
+    return encoder, payload

@@ -9,11 +9,12 @@ from pathlib import Path
 from tdrp_cli.artifacts import check_new_output
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder.distributed import is_main, rank_and_world
+from tdrp_cli.encoder.finite import check_finite_weights
 from tdrp_cli.encoder.fit import EpochReport, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import save_encoder
 from tdrp_cli.encoder.objectives import check_world, method
 from tdrp_cli.encoder.quality import held_out_figures, with_legacy_keys
-from tdrp_cli.errors import DatasetError
+from tdrp_cli.errors import DatasetError, TrainingError
 
 
 @dataclass(frozen=True)
@@ -29,14 +30,18 @@ def fit_and_save(
     force: bool = False,
     on_epoch: Callable[[EpochReport], None] | None = None,
     on_start: Callable[[], None] | None = None,
+    nonfinite: str = "error",
 ) -> FitOutcome:
     """Train on `data_paths` and write the encoder file (rank 0 only under torchrun).
 
-    `on_start` runs once the inputs are known to be good, before the first epoch.
+    `on_start` runs once the inputs are known to be good, before the first epoch. `nonfinite`:
+    what to do with episodes holding NaN or inf (`load_dataset`: refuse them, or "drop" them). A
+    loss or a weight that becomes NaN or inf stops the fit with a `TrainingError`; nothing is
+    written.
     """
     check_new_output(output, force)
     check_world(config.method, rank_and_world()[1])
-    data = load_dataset(data_paths)
+    data = load_dataset(data_paths, nonfinite=nonfinite)
     if method(config.method).needs_success and not data.episode_success.any():
         names = ", ".join(str(p) for p in data.shards)
         raise DatasetError(
@@ -44,11 +49,16 @@ def fit_and_save(
         )
     if on_start is not None:
         on_start()
-    result = fit_encoder(data, config, on_epoch)
+    try:
+        result = fit_encoder(data, config, on_epoch)
+        check_finite_weights(result.encoder, config.method, len(result.history))
+    except TrainingError as exc:
+        raise TrainingError(f"{output}: not written: {exc}") from None
     last = result.history[-1] if result.history else None  # none: --method identity trains nothing
     metrics: dict[str, float] = {
         **({"train_loss": last.train_loss} if last is not None else {}),
         "epochs": len(result.history),
+        "updates": result.updates,
         "seconds": sum((r.seconds for r in result.history), 0.0),
         "ranks": rank_and_world()[1],
     }

@@ -6,7 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from tdrp_cli.envs.spec import SPEC_HELP, EnvSpec, parse_env_spec, parse_int
+from tdrp_cli.envs.spec import MAX_DISTRACTORS, MAX_STEPS, SPEC_HELP, EnvSpec, parse_env_spec, parse_int
 from tdrp_cli.envs.wrappers import Distractors, FlatFloat32, SuccessInfo
 from tdrp_cli.errors import EnvSpecError
 
@@ -37,19 +37,19 @@ def make_env(spec: EnvSpec | str) -> TdrpEnv:
     """Build the env a spec names. Raises `EnvSpecError` listing what is valid."""
     if isinstance(spec, str):
         spec = parse_env_spec(spec)
-    distractors = parse_int(spec, "distractors", 0)
+    distractors = parse_int(spec, "distractors", 0, maximum=MAX_DISTRACTORS)
     own = EnvSpec(spec.family, spec.name, {k: v for k, v in spec.options.items() if k not in COMMON_OPTIONS})
     if spec.family == "maze":
         from tdrp_cli.envs.maze import CONTROL_DT, make_maze_env
 
         env, layout = make_maze_env(own)
-        max_steps = parse_int(spec, "max_steps", layout.default_max_steps(), minimum=1)
+        max_steps = parse_int(spec, "max_steps", layout.default_max_steps(), minimum=1, maximum=MAX_STEPS)
         env = gym.wrappers.TimeLimit(FlatFloat32(SuccessInfo(env)), max_steps)
         control_dt = CONTROL_DT
     elif spec.family == "robosuite":
         from tdrp_cli.envs.robosuite_env import make_robosuite_env
 
-        max_steps = parse_int(spec, "max_steps", 500, minimum=1)
+        max_steps = parse_int(spec, "max_steps", 500, minimum=1, maximum=MAX_STEPS)
         env = make_robosuite_env(own, horizon=max_steps)
         control_dt = env.get_wrapper_attr("control_dt")
     elif spec.family == "gym":
@@ -57,7 +57,7 @@ def make_env(spec: EnvSpec | str) -> TdrpEnv:
 
         env = make_gym_env(own)
         registered = env.spec.max_episode_steps if env.spec else None
-        max_steps = parse_int(spec, "max_steps", registered or 1000, minimum=1)
+        max_steps = parse_int(spec, "max_steps", registered or 1000, minimum=1, maximum=MAX_STEPS)
         if registered != max_steps:
             env = gym.wrappers.TimeLimit(env, max_steps)
         env = FlatFloat32(SuccessInfo(env))
@@ -70,7 +70,7 @@ def make_env(spec: EnvSpec | str) -> TdrpEnv:
 
 
 def make_expert(env: TdrpEnv):
-    """The scripted expert of an env family (maze; robosuite Lift and Door)."""
+    """The scripted expert of an env family (maze; robosuite Lift, Door, NutAssemblySquare, Wipe, TwoArmPegInHole)."""
     if env.family == "maze":
         from tdrp_cli.envs.maze_expert import MazeExpert
 
@@ -79,4 +79,4 @@ def make_expert(env: TdrpEnv):
         from tdrp_cli.envs.robosuite_experts import make_robosuite_expert
 
         return make_robosuite_expert(env)
-    raise EnvSpecError(f"no scripted expert for {env.env_spec}: experts exist for maze and robosuite Lift, Door")
+    raise EnvSpecError(f"no scripted expert for {env.env_spec}: experts exist for maze and five robosuite tasks")

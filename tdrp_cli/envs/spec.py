@@ -10,6 +10,10 @@ from types import MappingProxyType
 from tdrp_cli.errors import EnvSpecError
 
 FAMILIES = ("maze", "robosuite", "gym")
+# Bounds no sane run comes near, so that a typo fails at once instead of filling memory or disk.
+MAX_DISTRACTORS = 4096  # noise dims appended to each observation (the figures use 16)
+MAX_STEPS = 100_000  # an episode's time limit; a rollout holds its episode in memory (defaults: 500 to 1000)
+MAX_PROCESSES = 256  # parallel envs, one process each (collect --num-envs, train --num-envs)
 SPEC_HELP = (
     "valid specs: maze[:umaze|medium|large|detour|random|<layout.txt>], robosuite:<Task>, gym:<id>; "
     "options follow '?' joined by '&', e.g. maze:medium?start=random&distractors=16"

@@ -117,7 +117,7 @@ def evaluate(
     truth on `maze` (a spec or a layout, e.g. `dataset_layout(data)`) if given."""
     if data.obs.shape[1] != encoder.config.obs_dim:
         raise DatasetError(
-            f"the data has {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"
+            f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the encoder takes {encoder.config.obs_dim}"
         )
     report: dict[str, float] = {"episodes": data.num_episodes, "steps": data.num_steps}
     layout = maze_layout_for(maze) if maze is not None else None

@@ -7,6 +7,7 @@ shaping formula itself is `shaped_rewards`, here once for both.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -14,6 +15,17 @@ import numpy as np
 from tdrp_cli.errors import OptionError
 
 FORMS = ("paper", "potential")
+
+
+def check_shaping_options(lam: float | None, form: str, gamma: float) -> None:
+    """`--lambda` (None: from a preset), `--form` and `--gamma` of a reward model, before any file
+    is read (`shape` checks them first; `RewardModel.from_goals` again)."""
+    if lam is not None and not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam >= 0):
+        raise OptionError(f"--lambda must be >= 0 and finite, got {lam}")
+    if form not in FORMS:
+        raise OptionError(f"--form {form!r}: expected one of {', '.join(FORMS)}")
+    if not (isinstance(gamma, (int, float)) and math.isfinite(gamma) and 0 < gamma <= 1):
+        raise OptionError(f"--gamma must be in (0, 1], got {gamma}")
 
 
 def shaped_rewards(

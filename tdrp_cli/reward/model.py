@@ -8,6 +8,7 @@ obs dim and env spec it was made for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,17 +17,18 @@ import numpy as np
 import torch
 
 from tdrp_cli import __version__
-from tdrp_cli.artifacts import atomic_torch_save, read_torch_file
+from tdrp_cli.artifacts import FileFields, atomic_torch_save, read_torch_file
 from tdrp_cli.encoder.io import encoder_fingerprint, encoder_from_payload
 from tdrp_cli.encoder.model import Encoder
-from tdrp_cli.errors import ModelFileError, OptionError
-from tdrp_cli.goals import GoalSet
+from tdrp_cli.errors import OptionError
+from tdrp_cli.goals import MODES, GoalSet
 from tdrp_cli.reward.inference import FrozenDistance
-from tdrp_cli.reward.interface import FORMS, shaped_rewards
+from tdrp_cli.reward.interface import FORMS, check_shaping_options, shaped_rewards
 from tdrp_cli.reward.presets import default_preset, preset_lambda
 
 REWARD_FORMAT = "tdrp.reward"
 REWARD_VERSION = 1
+KIND = "reward model"
 
 
 @dataclass
@@ -43,12 +45,28 @@ class RewardModel:
     step: int = 0  # the encoder's training step (online TDRP keeps it)
 
     def __post_init__(self) -> None:
-        if self.form not in FORMS:
-            raise OptionError(f"--form {self.form!r}: expected one of {', '.join(FORMS)}")
-        if not self.lam >= 0:
-            raise OptionError(f"--lambda must be >= 0, got {self.lam}")
+        for ok, problem in self._rules():
+            if not ok:
+                raise OptionError(f"reward model: {problem}")
         self.encoder.eval()
         self._distance = FrozenDistance(self.encoder, self.centres)
+
+    def _rules(self) -> list[tuple[bool, str]]:
+        config, centres, states = self.encoder.config, self.centres, self.goal_states
+        return [
+            (self.form in FORMS, f"form {self.form!r}: expected one of {', '.join(FORMS)}"),
+            (self.mode in MODES, f"mode {self.mode!r}: expected one of {', '.join(MODES)}"),
+            (_finite_number(self.lam) and self.lam >= 0, f"lambda {self.lam!r}: must be a finite number >= 0"),
+            (_finite_number(self.gamma) and 0 < self.gamma <= 1, f"gamma {self.gamma!r}: must be in (0, 1]"),
+            (
+                _finite_matrix(centres, config.out_dim),
+                f"centres must be a finite k x {config.out_dim} tensor (the encoder's output width), k >= 1",
+            ),
+            (
+                states is None or _finite_matrix(states, config.obs_dim),
+                f"goal states must be a finite N x {config.obs_dim} tensor (the encoder's input width)",
+            ),
+        ]
 
     @property
     def obs_dim(self) -> int:
@@ -74,14 +92,13 @@ class RewardModel:
         given, or from `preset` (default: the one the env spec implies; see reward/presets.py)."""
         if lam is not None and preset is not None:
             raise OptionError("give --lambda or --preset, not both")
+        check_shaping_options(lam, form, gamma)
         env_spec = goals.env_spec if env_spec is None else env_spec
         if lam is None:
             preset = preset or default_preset(env_spec)
             if preset is None:
                 raise OptionError(f"no preset for {env_spec}; give --lambda")
             lam = preset_lambda(preset, goals.start_distance)
-        if not 0 < gamma <= 1:
-            raise OptionError(f"--gamma must be in (0, 1], got {gamma}")
         states = torch.from_numpy(goals.goal_states) if goals.goal_states is not None else None
         centres = torch.from_numpy(goals.centres)
         return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step)
@@ -133,21 +150,38 @@ class RewardModel:
 
     @classmethod
     def load(cls, path: str | Path) -> RewardModel:
+        """Every field checked (type, shape, range, finite): a bad one is one line naming it."""
         path = Path(path)
-        payload = read_torch_file(path, "tdrp reward model", REWARD_FORMAT, REWARD_VERSION)
-        try:
-            encoder = encoder_from_payload(payload["encoder"], path)
-            return cls(
-                encoder,
-                payload["centres"].float(),
-                float(payload["lambda"]),
-                payload["form"],
-                float(payload["gamma"]),
-                payload["mode"],
-                payload["env_spec"],
-                payload.get("preset", ""),
-                payload.get("goal_states"),
-                int(payload.get("step", 0)),
-            )
-        except (KeyError, AttributeError, TypeError) as exc:
-            raise ModelFileError(f"{path}: malformed reward model ({exc})") from None
+        fields = FileFields(read_torch_file(path, "tdrp reward model", REWARD_FORMAT, REWARD_VERSION), path, KIND)
+        encoder = encoder_from_payload(fields.nested("encoder").payload, path, KIND, "encoder.")
+        obs_dim = fields.integer("obs_dim", minimum=1, default=encoder.config.obs_dim)
+        if obs_dim != encoder.config.obs_dim:
+            raise fields.fail("obs_dim", f"is {obs_dim}, its encoder takes {encoder.config.obs_dim}-d observations")
+        return cls(
+            encoder,
+            fields.tensor("centres", (None, encoder.config.out_dim)).float(),
+            fields.number("lambda", minimum=0),
+            fields.text("form", FORMS),
+            fields.number("gamma", above=0, maximum=1),
+            fields.text("mode", MODES),
+            fields.text("env_spec"),
+            fields.text("preset", default=""),
+            fields.tensor("goal_states", (None, obs_dim), optional=True),
+            fields.integer("step", minimum=0, default=0),
+        )
+
+
+def _finite_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _finite_matrix(value: object, width: int) -> bool:
+    """A (k >= 1, width) floating-point tensor of finite values."""
+    return (
+        isinstance(value, torch.Tensor)
+        and value.is_floating_point()
+        and value.dim() == 2
+        and value.shape[0] >= 1
+        and value.shape[1] == width
+        and bool(torch.isfinite(value).all())
+    )

@@ -27,6 +27,18 @@ def make_reward_model(
     goals = GoalSet.load(goals_path)
     if goals.encoder_fingerprint != encoder_fingerprint(encoder):
         raise ModelFileError(f"{goals_path}: its centres were made with another encoder than {encoder_path}")
+    widths = [
+        ("centres", goals.centres.shape[1], encoder.config.out_dim, "embeddings"),
+        (
+            "goal states",
+            None if goals.goal_states is None else goals.goal_states.shape[1],
+            encoder.config.obs_dim,
+            "observations",
+        ),
+    ]
+    for what, width, expected, of in widths:
+        if width is not None and width != expected:
+            raise ModelFileError(f"{goals_path}: {width}-d {what}, but {encoder_path} works on {expected}-d {of}")
     env_spec = header.get("data", {}).get("env_spec", goals.env_spec)
     step = int(header.get("train", {}).get("step", 0))
     return RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
@@ -45,6 +57,8 @@ class ExplainedEpisode:
 
 def explain(model: RewardModel, data: Dataset, episodes: int = 5) -> list[ExplainedEpisode]:
     """Raw and shaped return of the first `episodes` episodes of `data`."""
+    if episodes < 1:
+        raise OptionError(f"--episodes must be >= 1, got {episodes}")
     if data.obs.shape[1] != model.obs_dim:
         raise OptionError(
             f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}"

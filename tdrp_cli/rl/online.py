@@ -46,10 +46,13 @@ class OnlineOptions:
     form: str = "paper"
     method: str = "tdrp"  # tdrp (Algorithm 1) or qrl
     data: tuple[str, ...] = ()  # logged episodes trained on beside the policy's
+    drop_nonfinite: bool = False  # leave out the logged episodes holding NaN or inf instead of refusing them
 
     def __post_init__(self) -> None:
         if self.method not in ONLINE_METHODS:
             raise OptionError(f"--online-method must be one of {', '.join(ONLINE_METHODS)}, not {self.method!r}")
+        if self.drop_nonfinite and not self.data:
+            raise OptionError("--drop-nonfinite: only with --online-data (the only data train reads)")
         object.__setattr__(self, "data", tuple(str(p) for p in self.data))
 
     @classmethod
@@ -60,11 +63,12 @@ class OnlineOptions:
 ONLINE_METHODS = ("tdrp", "qrl")
 
 
-def logged_episodes(paths: tuple[str, ...], obs_dim: int) -> EpisodeStates | None:
-    """The `--online-data` episodes, checked against the env before any run file is written."""
+def logged_episodes(paths: tuple[str, ...], obs_dim: int, nonfinite: str = "error") -> EpisodeStates | None:
+    """The `--online-data` episodes, checked against the env before any run file is written
+    (`nonfinite`: refuse episodes holding NaN or inf, or "drop" them; see `load_dataset`)."""
     if not paths:
         return None
-    data = load_dataset(list(paths))
+    data = load_dataset(list(paths), nonfinite=nonfinite)
     if data.obs.shape[1] != obs_dim:
         raise DatasetError(f"{paths[0]}: {data.obs.shape[1]}-d observations, the env gives {obs_dim}-d ones")
     return EpisodeStates.from_dataset(data, np.flatnonzero(data.episode_lengths >= 1))

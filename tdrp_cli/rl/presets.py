@@ -7,9 +7,10 @@ command builds its options from them (nothing restated by hand)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
-from tdrp_cli.envs.spec import EnvSpec
+from tdrp_cli.envs.spec import MAX_PROCESSES, EnvSpec
 from tdrp_cli.errors import OptionError
 
 
@@ -34,6 +35,10 @@ class LearnerPreset:
         return preset
 
     def check(self) -> None:
+        for f in fields(self):  # no setting may be NaN or inf, whatever its own rule says
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise OptionError(f"{f.metadata['flag']} must be a finite number, got {value}")
         for ok, message in self.rules():
             if not ok:
                 raise OptionError(message)
@@ -67,11 +72,12 @@ class PPOPreset(LearnerPreset):
             (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
             (self.batch_size >= 1, "--batch-size must be >= 1"),
             (self.n_epochs >= 1, "--n-epochs must be >= 1"),
-            (self.num_envs >= 1, "--num-envs must be >= 1"),
+            (1 <= self.num_envs <= MAX_PROCESSES, f"--num-envs must be in 1..{MAX_PROCESSES} (one process each)"),
             (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
             (self.clip_range > 0, "--clip-range must be > 0"),
             (0 <= self.gae_lambda <= 1, "--gae-lambda must be in [0, 1]"),
             (self.ent_coef >= 0, "--ent-coef must be >= 0"),
+            (self.vf_coef >= 0, "--vf-coef must be >= 0"),
         ]
 
     def kwargs(self) -> dict:
@@ -112,7 +118,7 @@ class SACPreset(LearnerPreset):
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
-            (self.num_envs >= 1, "--num-envs must be >= 1"),
+            (1 <= self.num_envs <= MAX_PROCESSES, f"--num-envs must be in 1..{MAX_PROCESSES} (one process each)"),
             (self.learning_rate > 0, "--lr must be > 0"),
             (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
             (self.batch_size >= 1, "--batch-size must be >= 1"),

@@ -32,6 +32,7 @@ from tdrp_cli.rl.run_dir import RunDir
 # SAC's rollouts are `train_freq` steps long: a row of the learning curve (and a check of the best
 # policy, and a count towards online updates) every this many env steps instead.
 OFF_POLICY_ROW_STEPS = 1000
+ONLINE_FLAGS = {"drop_nonfinite": "--drop-nonfinite"}  # online options not named --online-<key>
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,8 @@ class TrainConfig:
         if self.checkpoint_every < 1:
             raise OptionError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
         if self.online_options and not self.online:
-            raise OptionError(f"{', '.join('--online-' + k for k in self.online_options)}: only with --online")
+            flags = ", ".join(ONLINE_FLAGS.get(k, "--online-" + k) for k in self.online_options)
+            raise OptionError(f"{flags}: only with --online")
         if self.online:
             from tdrp_cli.rl.online import OnlineOptions
 
@@ -166,7 +168,8 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     if config.online:
         from tdrp_cli.rl.online import OnlineOptions, logged_episodes
 
-        logged = logged_episodes(OnlineOptions.from_dict(config.online_options).data, obs_dim)
+        options = OnlineOptions.from_dict(config.online_options)
+        logged = logged_episodes(options.data, obs_dim, "drop" if options.drop_nonfinite else "error")
     run = RunDir(config.run_dir, config.algo)
     if config.resume:
         if not run.is_run():
