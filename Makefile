@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO := demo
 
-.PHONY: install demo test test-slow bench bench-paper bench-research lint datasets clean
+.PHONY: install demo test test-slow bench bench-paper bench-research bench-robosuite lint datasets clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -55,13 +55,22 @@ bench-paper: $(STAMP)
 
 # Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
 # comparisons on maze:medium, maze:detour and the detour with 16 distractors (about an hour each
-# on 2 cores), and the PPO settings behind the maze preset (about an hour).
+# on 2 cores), the PPO settings behind the maze preset (about an hour), and distance and shaping
+# over ten generated layouts (bench/LAYOUTS.md; hours).
 bench-research: $(STAMP)
 	$(BIN)/python -m bench.bench_distance
 	$(BIN)/python -m bench.bench_shaping --maze medium
 	$(BIN)/python -m bench.bench_shaping --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
 	$(BIN)/python -m bench.bench_shaping --maze detour --distractors 16 --arms raw,tdrp,qrl,qrl-online,true --skip-overhead
 	$(BIN)/python -m bench.bench_presets
+	$(BIN)/python -m bench.bench_layouts
+
+# robosuite, the paper's own domain: SAC and PPO with the sparse reward, the reward model and
+# robosuite's dense reward on Door (3 seeds) and Lift, then the other three tasks; writes
+# bench/ROBOSUITE.md. Many hours on 2 cores: every run is cached and resumes (TDRP_BENCH_CACHE
+# moves the cache out of the work tree).
+bench-robosuite: $(STAMP)
+	$(BIN)/python -m bench.bench_robosuite
 
 # ruff, and the import contract (pyproject.toml, [tool.importlinter]): data flows one way.
 lint: $(STAMP)
