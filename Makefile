@@ -48,7 +48,7 @@ bench: $(STAMP)
 # The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
 # PPO over 3 seeds for raw reward and each reward model on maze:medium with and without 16
 # distractor dims, and skill chaining through a waypoint; writes bench/RESULTS.md and its PNGs.
-# Hours on 2 cores; runs are cached in bench/out/paper ($TDRP_BENCH_CACHE/paper if that is set), so an
+# Hours on 2 cores; runs are cached in ~/.cache/tdrp/bench/paper ($TDRP_BENCH_CACHE/paper if that is set), so an
 # interrupted run resumes.
 bench-paper: $(STAMP)
 	$(BIN)/python -m bench.bench_paper
@@ -82,4 +82,4 @@ datasets: $(STAMP)
 	$(BIN)/tdrp collect 'maze:detour?start=random' --policy expert --episodes 200 --seed 0 -o datasets/maze-detour-expert.mcap --force
 
 clean:
-	rm -rf $(VENV) $(DEMO) bench/out
+	rm -rf $(VENV) $(DEMO)

@@ -87,7 +87,8 @@ def test_cached_runs_are_named_by_their_configuration(tmp_path, monkeypatch):
     monkeypatch.setenv(CACHE_VARIABLE, str(tmp_path / "cache"))
     assert cache_root() == tmp_path / "cache"
     monkeypatch.delenv(CACHE_VARIABLE)
-    assert cache_root() == ROOT / "bench" / "out"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root() == tmp_path / "xdg" / "tdrp" / "bench"  # outside the work tree: survives a checkout
 
 
 class ObservedSkill:

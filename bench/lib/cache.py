@@ -1,6 +1,6 @@
 """What the benchmarks make once and reuse: datasets, encoders and PPO runs, keyed by what makes them.
 
-Everything lives under a cache root: `cache_root()` (bench/out, or the directory $TDRP_BENCH_CACHE
+Everything lives under a cache root: `cache_root()` (the user's cache directory, or the directory $TDRP_BENCH_CACHE
 names) unless a benchmark is given its own (bench_paper's --out). An entry is named
 `<prefix>-<digest>`: the digest hashes the entry's configuration (a dataset's CollectConfig, an
 encoder's FitConfig and training data, a run's TrainConfig and reward), the prefix is a readable
@@ -40,9 +40,13 @@ DIGEST_CHARS = 12
 
 
 def cache_root() -> Path:
-    """Where the benchmarks keep what they make: $TDRP_BENCH_CACHE if set, else bench/out."""
+    """Where the benchmarks keep what they make: $TDRP_BENCH_CACHE if set, else tdrp/bench in the
+    user's cache directory ($XDG_CACHE_HOME, default ~/.cache). Outside the work tree, so hours of
+    runs survive a fresh checkout or `make clean`, as pip's and torch's caches do."""
     given = os.environ.get(CACHE_VARIABLE)
-    return Path(given).expanduser().resolve() if given else ROOT / "bench" / "out"
+    if given:
+        return Path(given).expanduser().resolve()
+    return (Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "tdrp" / "bench").resolve()
 
 
 def digest(record: object, root: Path) -> str:
