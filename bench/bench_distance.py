@@ -1,5 +1,5 @@
 """Distance quality on mazes (issue figures), every method measured in one run (`python -m
-bench.bench_distance`), to the benchmarks' cache root (bench/out, or $TDRP_BENCH_CACHE):
+bench.bench_distance`), to the benchmarks' cache root (the user cache directory, or $TDRP_BENCH_CACHE):
 
 for maze:medium and maze:detour (start beside the goal, behind a long wall), each also with
 distractors=16: random-start expert data (train seed 0, 200 episodes; held-out seed 1000, 100
