@@ -44,7 +44,14 @@ class LearnerPreset:
                 raise OptionError(message)
 
     def rules(self) -> list[tuple[bool, str]]:
-        return []
+        """The rules of the settings every learner has; each learner adds its own."""
+        return [
+            (1 <= self.num_envs <= MAX_PROCESSES, f"--num-envs must be in 1..{MAX_PROCESSES} (one process each)"),
+            (self.learning_rate > 0, "--lr must be > 0"),
+            (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
+            (self.batch_size >= 1, "--batch-size must be >= 1"),
+            (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
+        ]
 
     def to_dict(self) -> dict:
         return {**asdict(self), "net_arch": list(self.net_arch)}
@@ -67,13 +74,9 @@ class PPOPreset(LearnerPreset):
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
+            *super().rules(),
             (self.n_steps >= 1, "--n-steps must be >= 1"),
-            (self.learning_rate > 0, "--lr must be > 0"),
-            (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
-            (self.batch_size >= 1, "--batch-size must be >= 1"),
             (self.n_epochs >= 1, "--n-epochs must be >= 1"),
-            (1 <= self.num_envs <= MAX_PROCESSES, f"--num-envs must be in 1..{MAX_PROCESSES} (one process each)"),
-            (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
             (self.clip_range > 0, "--clip-range must be > 0"),
             (0 <= self.gae_lambda <= 1, "--gae-lambda must be in [0, 1]"),
             (self.ent_coef >= 0, "--ent-coef must be >= 0"),
@@ -118,17 +121,13 @@ class SACPreset(LearnerPreset):
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
-            (1 <= self.num_envs <= MAX_PROCESSES, f"--num-envs must be in 1..{MAX_PROCESSES} (one process each)"),
-            (self.learning_rate > 0, "--lr must be > 0"),
-            (0 < self.gamma <= 1, "--gamma must be in (0, 1]"),
-            (self.batch_size >= 1, "--batch-size must be >= 1"),
+            *super().rules(),
             (self.buffer_size >= 1, "--buffer-size must be >= 1"),
             (self.learning_starts >= 0, "--learning-starts must be >= 0"),
             (0 < self.tau <= 1, "--tau must be in (0, 1]"),
             (self.train_freq >= 1, "--train-freq must be >= 1"),
             (self.gradient_steps >= 1, "--gradient-steps must be >= 1"),
             (_entropy_ok(self.sac_ent_coef), "--sac-ent-coef must be auto, auto_<number> or a number > 0"),
-            (all(h >= 1 for h in self.net_arch), "--net-arch sizes must be >= 1"),
         ]
 
     def kwargs(self) -> dict:
