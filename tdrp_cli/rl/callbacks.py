@@ -57,9 +57,7 @@ class EpisodeStats(BaseCallback):
         _keep_rows_until(self.run.curve, CURVE_FIELDS, self.num_timesteps)
         logged = _keep_rows_until(self.run.episode_log, EPISODE_FIELDS, self.num_timesteps)
         self.episodes = len(logged)
-        self.recent.extend(
-            {"raw_return": r[1], "shaped_return": r[2], "length": int(r[3]), "success": bool(r[4])} for r in logged
-        )
+        self.recent.extend(_episode_of(row) for row in logged)
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
@@ -67,13 +65,7 @@ class EpisodeStats(BaseCallback):
             if episode is not None:
                 self.recent.append(episode)
                 self.episodes += 1
-                self._unlogged.append(
-                    [
-                        self.num_timesteps,
-                        *(episode[k] for k in ("raw_return", "shaped_return", "length")),
-                        int(episode["success"]),
-                    ]
-                )
+                self._unlogged.append([self.num_timesteps, *(_number(episode[k]) for k in EPISODE_FIELDS[1:])])
         return True
 
     def summary(self) -> dict[str, float]:
@@ -122,6 +114,17 @@ class EpisodeStats(BaseCallback):
                     stats["shaped_return"],
                 )
             )
+
+
+def _number(value: float | int | bool) -> float | int:
+    """A value as the episode log writes it (a flag as 0 or 1)."""
+    return int(value) if isinstance(value, bool) else value
+
+
+def _episode_of(row: list[float]) -> dict:
+    """An episode-log row (EPISODE_FIELDS) back as the episode record `ShapedReward` reports."""
+    episode = dict(zip(EPISODE_FIELDS[1:], row[1:], strict=True))
+    return {**episode, "length": int(episode["length"]), "success": bool(episode["success"])}
 
 
 def _keep_rows_until(path: Path, fields: list[str], timesteps: int) -> list[list[float]]:
