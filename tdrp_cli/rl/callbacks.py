@@ -13,6 +13,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from tdrp_cli.artifacts import atomic_output
+from tdrp_cli.rl.presets import OFF_POLICY
 from tdrp_cli.rl.run_dir import CURVE_FIELDS, EPISODE_FIELDS, RunDir
 
 
@@ -183,10 +184,8 @@ def save_atomically(model, path: Path) -> None:
 def save_checkpoint(model, run: RunDir) -> Path:
     """The learner at its step count, and for an off-policy learner its replay buffer first (as
     plain arrays): a checkpoint counts only once both are complete, and older buffers go."""
-    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
     steps = int(model.num_timesteps)
-    if isinstance(model, OffPolicyAlgorithm):
+    if run.algo in OFF_POLICY:
         from tdrp_cli.rl.replay import save_buffer
 
         save_buffer(model.replay_buffer, run.replay(steps))
@@ -206,24 +205,20 @@ class Checkpoints(BaseCallback):
         self.run = run
         self.every = every
         self._next = every
+        self.off_policy = run.algo in OFF_POLICY
 
     def _on_training_start(self) -> None:
         self.run.checkpoints.mkdir(parents=True, exist_ok=True)
         self._next = (self.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
-        if not self._off_policy():
+        if not self.off_policy:
             self._maybe_save()
         return True
 
     def _on_rollout_end(self) -> None:
-        if self._off_policy():  # after the step's transition is stored, so the buffer holds it
+        if self.off_policy:  # after the step's transition is stored, so the buffer holds it
             self._maybe_save()
-
-    def _off_policy(self) -> bool:
-        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
-        return isinstance(self.model, OffPolicyAlgorithm)
 
     def _maybe_save(self) -> None:
         if self.num_timesteps >= self._next:

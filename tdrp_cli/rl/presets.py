@@ -23,6 +23,9 @@ class LearnerPreset:
     """What every learner's preset does: overrides from the command line, checks, a record."""
 
     algo = ""
+    # learns from a replay buffer: the reward is applied to sampled batches (rl/replay.py), the
+    # buffer is saved with each checkpoint, and the curve's rows come every so many env steps
+    off_policy = False
 
     def with_overrides(self, **values):
         given = {k: v for k, v in values.items() if v is not None}
@@ -107,6 +110,7 @@ class PPOPreset(LearnerPreset):
 @dataclass(frozen=True)
 class SACPreset(LearnerPreset):
     algo = "sac"
+    off_policy = True
     num_envs: int = setting(1, "--num-envs", "Parallel envs (SubprocVecEnv).")
     learning_rate: float = setting(3e-4, "--lr", "Learning rate.")
     gamma: float = setting(0.99, "--gamma", "Discount.")
@@ -186,6 +190,7 @@ def settings() -> list[tuple[str, str, type, str]]:
 
 
 LEARNERS = {"ppo": PPOPreset, "sac": SACPreset}
+OFF_POLICY = frozenset(algo for algo, preset_class in LEARNERS.items() if preset_class.off_policy)
 PAPER = PPOPreset()  # Table 3 (robosuite)
 # Measured on maze:medium (see bench/bench_shaping.py): Table 3 but a larger learning rate and
 # rollouts, and the default value-loss weight; the point mass needs far fewer samples than an arm.

@@ -16,8 +16,9 @@ import numpy as np
 
 from tdrp_cli.artifacts import write_text_atomically
 from tdrp_cli.errors import OptionError
+from tdrp_cli.rl.presets import OFF_POLICY
 
-_CHECKPOINT = re.compile(r"^(ppo|sac)_(\d+)_steps\.zip$")
+_CHECKPOINT = re.compile(r"^([a-z]+)_(\d+)_steps\.zip$")  # <algo>_<env steps>_steps.zip
 CURVE_FIELDS = ["timesteps", "episodes", "success_rate", "raw_return", "shaped_return", "length"]
 EPISODE_FIELDS = ["timesteps", "raw_return", "shaped_return", "length", "success"]
 
@@ -116,11 +117,11 @@ class RunDir:
         return self.summary.is_file() and not json.loads(self.summary.read_text()).get("interrupted", False)
 
     def latest_checkpoint(self) -> Path | None:
-        """The newest complete checkpoint of this run's learner (for SAC: with its replay buffer)."""
-        found = []
+        """The newest complete checkpoint of this run's learner (off-policy: with its replay buffer)."""
+        found, buffered = [], self.algo in OFF_POLICY
         for p in self.checkpoints.glob(f"{self.algo}_*_steps.zip"):
             m = _CHECKPOINT.match(p.name)
-            if m and m.group(1) == self.algo and (self.algo != "sac" or self.replay(int(m.group(2))).is_file()):
+            if m and m.group(1) == self.algo and (not buffered or self.replay(int(m.group(2))).is_file()):
                 found.append((int(m.group(2)), p))
         return max(found)[1] if found else None
 

@@ -92,7 +92,7 @@ class TrainConfig:
     def row_steps(self) -> int:
         """Env steps between rows of the learning curve: every PPO rollout makes one (1: each
         rollout end); SAC's are `train_freq` steps long, so a row about every thousand steps."""
-        return 1 if self.algo == "ppo" else max(self.learner.rollout_steps, OFF_POLICY_ROW_STEPS)
+        return max(self.learner.rollout_steps, OFF_POLICY_ROW_STEPS) if self.learner.off_policy else 1
 
     @property
     def vec_env_kind(self) -> str:
@@ -252,7 +252,7 @@ def _model(config: TrainConfig, run: RunDir, env):
     from tdrp_cli.policy_file import load_policy
 
     model = _resumed(config, run, env) if config.resume else _new(config, env)
-    if config.algo == "sac":  # the buffer shapes each sampled batch with the env's current reward model
+    if config.learner.off_policy:  # the buffer shapes each sampled batch with the env's current reward model
         model.replay_buffer.reward_source = lambda: env.model
     if config.resume:
         return model
@@ -289,7 +289,7 @@ def _build(
     from tdrp_cli.reward.wrapper import ShapedReward
 
     run = RunDir(config.run_dir, config.algo)
-    env = ShapedReward(_vec_env(config), inputs.reward, relabelled=config.algo == "sac")
+    env = ShapedReward(_vec_env(config), inputs.reward, relabelled=config.learner.off_policy)
     try:
         model = _model(config, run, env)
     except BaseException:
