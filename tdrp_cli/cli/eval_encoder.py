@@ -36,12 +36,11 @@ def eval_encoder_command(
     """Spearman figures on (held-out) episodes, each beside the same for raw observations."""
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
-    from tdrp_cli.envs import parse_env_spec
-    from tdrp_cli.eval.metrics import dataset_layout, evaluate
+    from tdrp_cli.eval.metrics import evaluate, ground_truth_maze
 
     model, header = load_encoder(encoder)
     dataset = load_dataset(data)
-    maze = parse_env_spec(env) if env else dataset_layout(dataset)
+    maze = ground_truth_maze(env, dataset)
     report = evaluate(model, dataset, maze, seed=seed, clusters=clusters)
     if json_out:
         print_json(report)

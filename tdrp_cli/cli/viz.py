@@ -31,8 +31,7 @@ def viz_command(
     with --landscape, the distance to the goal set over the maze beside raw, x-y and true distance."""
     from tdrp_cli.data.reader import load_dataset
     from tdrp_cli.encoder.io import load_encoder
-    from tdrp_cli.envs import parse_env_spec
-    from tdrp_cli.eval.metrics import dataset_layout
+    from tdrp_cli.eval.metrics import ground_truth_maze
     from tdrp_cli.eval.viz import embedding_figure, landscape_figure
 
     encoder_paths = [p for p in paths if p.suffix == ".pt"]
@@ -54,7 +53,7 @@ def viz_command(
             width = model.config.obs_dim
             raise OptionError(f"{data.shards[0]}: {data.obs.shape[1]}-d observations, {path} takes {width}")
     if landscape:
-        maze = parse_env_spec(env) if env else dataset_layout(data)
+        maze = ground_truth_maze(env, data)
         if maze is None:
             raise OptionError("--landscape needs --env maze:<layout>: the data records no maze layout")
         figures = landscape_figure(encoders, data, maze, output, seed)

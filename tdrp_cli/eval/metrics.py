@@ -28,7 +28,7 @@ from tdrp_cli.encoder.quality import (
     within_episode_figures,
 )
 from tdrp_cli.envs.maze import MazeLayout
-from tdrp_cli.envs.spec import EnvSpec
+from tdrp_cli.envs.spec import EnvSpec, parse_env_spec
 from tdrp_cli.errors import DatasetError, EnvSpecError
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid, maze_observations, velocity_columns
 from tdrp_cli.goals import goal_distance, make_goals
@@ -72,6 +72,12 @@ def dataset_layout(data: Dataset) -> MazeLayout | None:
         raise DatasetError("the shards record different maze layouts (or some none); pass --env for the ground truth")
     meta = data.metas[0]
     return MazeLayout.parse(meta.maze_name or meta.env_spec, "\n".join(meta.maze_rows))
+
+
+def ground_truth_maze(env: str | None, data: Dataset) -> EnvSpec | MazeLayout | None:
+    """The maze a command's ground-truth figures are on: `--env` if given, else the layout the
+    data records (None: neither)."""
+    return parse_env_spec(env) if env else dataset_layout(data)
 
 
 DISTRACTOR_DRAWS = 5
