@@ -37,7 +37,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench.lib.cache import cache_root, collected, fitted, run_key, trained  # noqa: E402
+from bench.lib.cache import cache_root, collected, fitted, run_entry, trained  # noqa: E402
 from bench.lib.curves import at, on_grid  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
@@ -47,7 +47,7 @@ from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.reward.presets import TABLE_2, start_scaled_lambda  # noqa: E402
 from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig, versions  # noqa: E402
+from tdrp_cli.rl.train import versions  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 TASKS = ("Door", "Lift", "NutAssemblySquare", "Wipe", "TwoArmPegInHole")
@@ -162,7 +162,7 @@ def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> No
                     started = time.perf_counter()
                     run = trained(
                         root,
-                        f"{task}-{arm.key}-seed{seed}",
+                        _prefix(task, arm, seed),
                         arm_reward(models, arm),
                         **run_config(task, arm, seed, scale),
                     )
@@ -188,11 +188,13 @@ def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
 
 
 def _finished(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
-    config = TrainConfig(run_dir=root / "runs", **run_config(task, arm, seed, scale))
-    key = run_key(config, arm_reward(models, arm), root)
-    found = sorted((root / "runs").glob(f"*{key}"))
-    run = RunDir(found[0], arm.algo) if found else None
-    return run if run is not None and run.is_finished() else None
+    """The run `runs_part` makes of this arm and seed, if it has finished (nothing is trained)."""
+    run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **run_config(task, arm, seed, scale))
+    return run if run.is_finished() else None
+
+
+def _prefix(task: str, arm: Arm, seed: int) -> str:
+    return f"{task}-{arm.key}-seed{seed}"
 
 
 def first_at(curve: dict, level: float) -> float:

@@ -143,12 +143,18 @@ def run_key(config: TrainConfig, reward: object | None, root: Path) -> str:
     return digest(record | {"reward": reward_key(reward)}, root)
 
 
-def trained(root: Path, prefix: str, reward: object | None = None, **fields) -> RunDir:
-    """The finished run of TrainConfig(**fields) with `reward` (root/runs/<prefix>-<digest>),
-    trained, or resumed, first unless it is done."""
+def run_entry(root: Path, prefix: str, reward: object | None = None, **fields) -> tuple[RunDir, TrainConfig]:
+    """The run directory of TrainConfig(**fields) with `reward` (root/runs/<prefix>-<digest>),
+    whether or not it has been trained, and that config."""
     root = root.resolve()
     config = TrainConfig(run_dir=root / "runs", **fields)
-    run = RunDir(entry(root / "runs", prefix, run_key(config, reward, root)), config.algo)
+    return RunDir(entry(root / "runs", prefix, run_key(config, reward, root)), config.algo), config
+
+
+def trained(root: Path, prefix: str, reward: object | None = None, **fields) -> RunDir:
+    """The finished run of TrainConfig(**fields) with `reward` (`run_entry`), trained, or resumed,
+    first unless it is done."""
+    run, config = run_entry(root, prefix, reward, **fields)
     if run.is_finished():
         return run
     resume = run.is_run() and run.latest_checkpoint() is not None
