@@ -98,18 +98,20 @@ def layout_data(root: Path, seed: int, scale: Scale):
     return load_dataset(train), load_dataset(held)
 
 
-def encoders(root: Path, seed: int, data, scale: Scale) -> dict:
-    return {
-        method: fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
-        for method in ("qrl", "tdrp")
-    }
+METHODS = ("qrl", "tdrp")  # the default encoder and the paper's loss
+
+
+def encoder_of(root: Path, seed: int, data, scale: Scale, method: str):
+    """(encoder, fit seconds) of one method on a layout's data, fitted once (bench.lib.cache)."""
+    return fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
 
 
 def distance_row(root: Path, seed: int, scale: Scale) -> dict:
     data, held = layout_data(root, seed, scale)
     layout = layout_of(seed, scale)
     row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
-    for method, (encoder, seconds) in encoders(root, seed, data, scale).items():
+    for method in METHODS:
+        encoder, seconds = encoder_of(root, seed, data, scale, method)
         report = evaluate(encoder, held, layout)
         row |= {
             f"{method}_spearman_goal": report["encoder_truth_spearman_goal"],
@@ -128,7 +130,7 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
-    encoder, _ = encoders(root, seed, data, scale)["qrl"]
+    encoder, _ = encoder_of(root, seed, data, scale, "qrl")
     return reward_model(encoder, data, "paper", env)
 
 
@@ -282,7 +284,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         seed = d["layout"]
         layout = layout_of(seed, scale)
         data, held = layout_data(root, seed, scale)
-        encoder, _ = encoders(root, seed, data, scale)["qrl"]
+        encoder, _ = encoder_of(root, seed, data, scale, "qrl")
         grid = FreeSpaceGrid(layout)
         truth = maze_truth(encoder, goal_centres(encoder, held), grid, held, np.random.default_rng(0))
         image = np.full(grid.free.shape, np.nan)
