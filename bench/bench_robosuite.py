@@ -117,20 +117,25 @@ def env_of(task: str, scale: Scale, dense: bool = False) -> str:
     return f"robosuite:{task}" + ("?" + "&".join(options) if options else "")
 
 
-def reward_models(root: Path, task: str, scale: Scale) -> dict[str, RewardModel]:
-    """The task's reward models by encoder method, made as `fit-encoder`, `goals`, `shape` make them."""
+ENCODER_OF = {"model": "qrl", "model-tdrp": "tdrp"}  # the encoder method behind each reward-model arm
+
+
+def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[str, RewardModel]:
+    """The task's reward models that `arms` use, by encoder method, made as `fit-encoder`, `goals`,
+    `shape` make them: lambda from Table 2 where it has the task, else the maze's rule,
+    lambda * d(s_0) = 0.5."""
+    methods = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
+    if not methods:
+        return {}
     demos = collected(root, f"{task}-expert", env_of(task, scale), "expert", scale.demos, seed=0)
     data = load_dataset(demos)
     models = {}
-    for method in ("qrl", "tdrp"):
+    for method in methods:
         encoder, _ = fitted(root, f"{task}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
         goals = make_goals(encoder, data)
-        if task in TABLE_2:  # the paper's lambda
-            model = RewardModel.from_goals(encoder, goals, preset=task, env_spec=env_of(task, scale), step=25)
-        else:  # no Table 2 entry: the maze's rule, lambda * d(s_0) = 0.5
-            lam = start_scaled_lambda(goals.start_distance)
-            model = RewardModel.from_goals(encoder, goals, lam=lam, env_spec=env_of(task, scale), step=25)
-        models[method] = model
+        preset = task if task in TABLE_2 else None
+        lam = None if preset else start_scaled_lambda(goals.start_distance)
+        models[method] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
     return models
 
 
@@ -148,13 +153,13 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale) -> dict:
 
 
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
-    return {"model": models.get("qrl"), "model-tdrp": models.get("tdrp")}.get(arm.reward)
+    return models.get(ENCODER_OF.get(arm.reward, ""))
 
 
 def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> None:
     """Every run, seed-major (seed 0 of every arm first), the SAC arms of Door before anything."""
     for task in tasks:
-        models = reward_models(root, task, scale)
+        models = reward_models(root, task, scale, arms)
         most = max(scale.seeds_of(task, arm) for arm in arms)
         for seed in range(most):
             for arm in arms:
@@ -213,7 +218,7 @@ def _rates(values: list[float]) -> str:
 
 def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[list[str], list[tuple[str, list]]]:
     """The report's table rows of one task, and the curves of each arm for its figure."""
-    models = reward_models(root, task, scale)
+    models = reward_models(root, task, scale, arms)
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
