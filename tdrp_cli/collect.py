@@ -28,7 +28,8 @@ from tdrp_cli.data.writer import TrajectoryWriter, active_path
 from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.envs.spec import MAX_PROCESSES, MAX_STEPS
 from tdrp_cli.errors import OptionError
-from tdrp_cli.rollout import StopFlag, episode_seed, make_policy, rollout
+from tdrp_cli.interrupt import StopFlag, ignore_stop_signals
+from tdrp_cli.rollout import episode_seed, make_policy, rollout
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,7 @@ def _record_shard(
 def _worker(config: CollectConfig, shard: int, dataset_id: str, events: mp.Queue) -> None:
     """One worker process: records its shard, reports each episode, and ("done", shard) last."""
     stop = StopFlag()
-    signal.signal(signal.SIGINT, stop)
+    stop.install()  # the parent forwards its stop; a signal to the whole group stops this shard too
     try:
         for done in _record_shard(config, shard, dataset_id, stop):
             events.put(done)
@@ -202,12 +203,9 @@ def collect(
 
     stop = StopFlag()
     if config.num_envs == 1:
-        previous = signal.signal(signal.SIGINT, stop)
-        try:
+        with stop.held():
             for event in _record_shard(config, 0, dataset_id, stop, env, policy):
                 record(event)
-        finally:
-            signal.signal(signal.SIGINT, previous)
     else:
         env.close()
         _collect_parallel(config, dataset_id, stop, record)
@@ -232,12 +230,20 @@ def _collect_parallel(config: CollectConfig, dataset_id: str, stop: StopFlag, re
         context.Process(target=_worker, args=(config, k, dataset_id, events), daemon=True)
         for k in range(config.num_envs)
     ]
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # children start with SIGINT ignored
-    for worker in workers:
-        worker.start()
-    signal.signal(signal.SIGINT, stop)
+    with stop.held():
+        ignore_stop_signals()  # the spawned workers start with both ignored, until they hold their own flag
+        for worker in workers:
+            worker.start()
+        stop.install()
+        failure = _gather(workers, events, stop, record)
+    if failure is not None:
+        raise failure
+
+
+def _gather(workers, events, stop: StopFlag, record) -> Exception | None:
+    """The workers' events until every shard is done; the first failure, if any."""
     failure: Exception | None = None
-    running, forwarded = set(range(config.num_envs)), False
+    running, forwarded = set(range(len(workers))), False
     try:
         while running:
             if stop.stopped and not forwarded:
@@ -260,11 +266,9 @@ def _collect_parallel(config: CollectConfig, dataset_id: str, stop: StopFlag, re
             if kind == "error" and failure is None:
                 failure, stop.stopped = exc, True
     finally:
-        signal.signal(signal.SIGINT, previous)
         for worker in workers:
             worker.join()
-    if failure is not None:
-        raise failure
+    return failure
 
 
 def _forward_interrupt(workers) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from tdrp_cli.data.writer import EpisodeRecord
 from tdrp_cli.errors import PolicyError
+from tdrp_cli.interrupt import StopFlag
 
 
 class Policy(Protocol):
@@ -71,16 +72,6 @@ def make_policy(kind: str, env) -> Policy:
 def episode_seed(seed: int, episode: int) -> int:
     """The reset seed of episode `episode`: independent streams per (seed, episode)."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
-
-
-class StopFlag:
-    """Set by SIGINT; checked between steps so no write is ever cut in half."""
-
-    def __init__(self) -> None:
-        self.stopped = False
-
-    def __call__(self, signum, frame) -> None:
-        self.stopped = True
 
 
 def rollout(env, policy, episode: int, seed: int, stop: StopFlag | None = None) -> EpisodeRecord | None:

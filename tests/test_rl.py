@@ -250,6 +250,39 @@ def test_resume_after_kill_9(tmp_path):
     assert curve[-1, 1] == len(episodes) and (np.diff(episodes[:, 0]) >= 0).all()
 
 
+def test_resume_continues_the_run_as_recorded_and_refuses_contradictions(models, tmp_path):
+    run, reward = tmp_path / "run", models / "reward.pt"
+    first = ["train", ENV, "-o", run, "--reward-model", reward, "--timesteps", "256", *TINY_PPO]
+    assert run_tdrp(*first, "--checkpoint-every", "256").code == 0
+    refused = {
+        "ENV": ("maze:umaze?distractors=3",),
+        "--seed": (ENV, "--seed", "7"),
+        "--n-steps": (ENV, "--n-steps", "32"),
+        "--algo": (ENV, "--algo", "sac"),
+        "--preset": (ENV, "--preset", "paper"),
+    }
+    for flag, given in refused.items():
+        result = run_tdrp("train", *given, "-o", run, "--resume")
+        assert result.code == 2 and result.error_line().startswith(f"tdrp: error: {flag} "), (flag, result.stderr)
+        assert "was started with" in result.error_line()
+    other = tmp_path / "other.pt"
+    assert run_tdrp("shape", models / "enc.pt", models / "goals.pt", "-o", other, "--lambda", "0.5").code == 0
+    result = run_tdrp("train", ENV, "-o", run, "--resume", "--reward-model", other)
+    assert result.code == 2 and "not the reward model the run" in result.error_line()
+    moved = tmp_path / "moved.pt"
+    moved.write_bytes(reward.read_bytes())  # the same model elsewhere: the run goes on with it
+    resumed = run_tdrp("train", ENV, "-o", run, "--resume", "--reward-model", moved, "--timesteps", "384", "--json")
+    assert resumed.code == 0, resumed.stderr
+    assert resumed.json()["timesteps"] == 384
+    record = json.loads(next(run.glob("config.resume-*.json")).read_text())
+    assert record["learner"]["num_envs"] == 2 and record["learner"]["n_steps"] == 64  # the run's, not the defaults
+    assert record["reward"]["sha256"] == json.loads(RunDir(run).config.read_text())["reward"]["sha256"]
+    bare = tmp_path / "bare"
+    assert run_tdrp("train", ENV, "-o", bare, "--timesteps", "128", *TINY_PPO).code == 0
+    result = run_tdrp("train", ENV, "-o", bare, "--resume", "--reward-model", reward)
+    assert result.code == 2 and result.error_line().startswith("tdrp: error: --reward-model ")
+
+
 def test_train_keeps_the_policy_of_the_best_success_rate(tmp_path):
     run = tmp_path / "run"
     env = "maze:umaze?start=random&max_steps=10"  # short episodes, some starting in the goal cell

@@ -18,6 +18,7 @@ from typer.core import TyperGroup
 
 from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
 from tdrp_cli.errors import NonFiniteDataError, OptionError, TdrpError, TdrpWarning
+from tdrp_cli.interrupt import exit_code, raise_on_sigterm
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -27,7 +28,7 @@ except ImportError:  # pragma: no cover - older typer depends on click
     from click import utils as click_utils
 
 DEBUG_ENV = "TDRP_DEBUG"
-INTERRUPTED = 130  # the shell's code for a run ended by SIGINT
+INTERRUPTED_BY_TYPER = 130
 
 stderr = Console(stderr=True)
 
@@ -82,6 +83,7 @@ class TdrpGroup(TyperGroup):
     """
 
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        raise_on_sigterm()
         with warnings.catch_warnings():
             warnings.simplefilter("always", TdrpWarning)  # each one, not once per line of code
             warnings.showwarning = _show_warning
@@ -100,11 +102,13 @@ class TdrpGroup(TyperGroup):
         except click_errors.ClickException as exc:
             fail(exc.format_message(), exc.exit_code)
         except typer.Abort:
-            fail("interrupted", INTERRUPTED)
+            fail("interrupted", exit_code())
         except OSError as exc:  # an unwritable output, a full disk: the user's to fix, not a bug
             if debugging() or exc.strerror is None:
                 raise
             fail(f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror)
+        if result == INTERRUPTED_BY_TYPER:  # typer turns a KeyboardInterrupt (or Terminated) into 130
+            fail("interrupted", exit_code())
         sys.exit(result if isinstance(result, int) else 0)
 
 

@@ -45,7 +45,7 @@ def _root(
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
     ] = False,
 ) -> None:
-    """stdout carries results, stderr progress; exit 0 ok, 2 bad input, 130 interrupted."""
+    """stdout carries results, stderr progress; exit 0 ok, 2 bad input, 130 interrupted (SIGINT), 143 (SIGTERM)."""
 
 
 app.command("collect")(collect.collect_command)

@@ -8,8 +8,9 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import INTERRUPTED, ForceOpt, JsonOpt, deferred_progress, print_json
+from tdrp_cli.cli._common import ForceOpt, JsonOpt, deferred_progress, print_json
 from tdrp_cli.envs import SPEC_HELP
+from tdrp_cli.interrupt import exit_code
 
 
 def collect_command(
@@ -73,4 +74,4 @@ def collect_command(
             f"mean return {summary.mean_return:.3f} -> {target} ({summary.seconds:.1f} s)"
         )
     if summary.interrupted:
-        sys.exit(INTERRUPTED)
+        sys.exit(exit_code())

@@ -15,13 +15,15 @@ from typing import Annotated
 
 import typer
 
-from tdrp_cli.cli._common import INTERRUPTED, JsonOpt, deferred_progress, drop_hint, parse_sizes, print_json
+from tdrp_cli.cli._common import JsonOpt, deferred_progress, drop_hint, parse_sizes, print_json
+from tdrp_cli.interrupt import exit_code
 from tdrp_cli.rl.presets import settings
 
 LEARNER_SETTINGS = settings()
 
 
 def _train(
+    ctx: typer.Context,
     env: Annotated[str, typer.Argument(help="Env spec, e.g. maze:medium or robosuite:Door.", show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Run directory (created).")],
     reward_model: Annotated[Path | None, typer.Option(help="Reward model from `tdrp shape`.")] = None,
@@ -65,38 +67,65 @@ def _train(
     sampled batch of the replay buffer for SAC."""
     from tdrp_cli.envs import parse_env_spec
     from tdrp_cli.rl.callbacks import TrainProgress
+    from tdrp_cli.rl.config import resume_config
     from tdrp_cli.rl.presets import preset_for
     from tdrp_cli.rl.train import TrainConfig, train
 
-    name, base = preset_for(parse_env_spec(env), preset, algo)
-    overrides = {key: learner.get(key) for key, *_ in LEARNER_SETTINGS}
+    online_options = {
+        k: v
+        for k, v in (
+            ("method", online_method),
+            ("data", [str(p) for p in online_data or []] or None),
+            ("drop_nonfinite", drop_nonfinite or None),
+        )
+        if v is not None
+    }
+    settings = {key: learner.get(key) for key, *_ in LEARNER_SETTINGS}
     for key, flag, kind, _ in LEARNER_SETTINGS:
-        if kind is tuple and overrides[key] is not None:
-            overrides[key] = parse_sizes(overrides[key], flag)
-    config = TrainConfig(
-        env=env,
-        run_dir=output,
-        learner=base.with_overrides(**overrides),
-        preset=name,
-        timesteps=timesteps,
-        seed=seed,
-        reward_model=reward_model,
-        init_policy=init_policy,
-        online=online,
-        online_options={
-            k: v
-            for k, v in (
-                ("method", online_method),
-                ("data", [str(p) for p in online_data or []] or None),
-                ("drop_nonfinite", drop_nonfinite or None),
-            )
-            if v is not None
-        },
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-        vec_env=vec_env,
-    )
-    bar, task, on_start = deferred_progress("train", timesteps, success="", returns="")
+        if kind is tuple and settings[key] is not None:
+            settings[key] = parse_sizes(settings[key], flag)
+    if resume:  # the run's own config.json, and what the command line gives again (checked against it)
+        given = {name for name in ctx.params if _given(ctx, name)}
+        fields = {
+            "env": env,
+            "reward_model": reward_model,
+            "timesteps": timesteps,
+            "seed": seed,
+            "algo": algo,
+            "preset": preset,
+            "online": online,
+            "init_policy": init_policy,
+            "checkpoint_every": checkpoint_every,
+            "vec_env": vec_env,
+        }
+        given_options = {
+            key: value
+            for key, value in online_options.items()
+            if {"method": "online_method", "data": "online_data"}.get(key, key) in given
+        }
+        config = resume_config(
+            output,
+            **{k: v for k, v in fields.items() if k in given},
+            **({"online_options": given_options} if given_options else {}),
+            learner={k: v for k, v in settings.items() if k in given},
+        )
+    else:
+        name, base = preset_for(parse_env_spec(env), preset, algo)
+        config = TrainConfig(
+            env=env,
+            run_dir=output,
+            learner=base.with_overrides(**settings),
+            preset=name,
+            timesteps=timesteps,
+            seed=seed,
+            reward_model=reward_model,
+            init_policy=init_policy,
+            online=online,
+            online_options=online_options,
+            checkpoint_every=checkpoint_every,
+            vec_env=vec_env,
+        )
+    bar, task, on_start = deferred_progress("train", config.timesteps, success="", returns="")
 
     def on_progress(p: TrainProgress) -> None:
         bar.update(
@@ -114,6 +143,12 @@ def _train(
     _report(summary, json_out)
 
 
+def _given(ctx: typer.Context, name: str) -> bool:
+    """Whether the command line gave this option (not its default)."""
+    source = ctx.get_parameter_source(name)
+    return source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP")
+
+
 def _report(summary, json_out: bool) -> None:
     result = {
         "run_dir": str(summary.run_dir),
@@ -126,6 +161,8 @@ def _report(summary, json_out: bool) -> None:
         "seconds": round(summary.seconds, 2),
         "steps_per_second": round(summary.timesteps / max(summary.seconds, 1e-9), 1),
         "interrupted": summary.interrupted,
+        "stopped_by": summary.stopped_by,
+        "checkpoint": str(summary.checkpoint) if summary.checkpoint else None,
         "best_policy": str(summary.best_policy) if summary.best_policy else None,
         "best_success_rate": summary.best_success_rate,
         "best_at": summary.best_at,
@@ -134,7 +171,7 @@ def _report(summary, json_out: bool) -> None:
         print_json(result)
     else:
         typer.echo(
-            f"{'interrupted: ' if summary.interrupted else ''}{summary.timesteps} steps, "
+            (f"interrupted by {summary.stopped_by}: " if summary.interrupted else "") + f"{summary.timesteps} steps, "
             f"{summary.episodes} episodes, success {summary.success_rate:.1%} (last 100), raw return "
             f"{summary.raw_return:.3f}, shaped {summary.shaped_return:.3f} -> {summary.run_dir} "
             f"({summary.seconds:.0f} s, {result['steps_per_second']:.0f} steps/s)"
@@ -143,9 +180,10 @@ def _report(summary, json_out: bool) -> None:
                 if summary.best_policy
                 else ""
             )
+            + (f"; kept the checkpoint {summary.checkpoint} (--resume continues from it)" if summary.checkpoint else "")
         )
     if summary.interrupted:
-        sys.exit(INTERRUPTED)
+        sys.exit(exit_code())
 
 
 def _with_learner_options(command):

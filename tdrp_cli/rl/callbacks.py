@@ -13,6 +13,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from tdrp_cli.artifacts import atomic_output
+from tdrp_cli.interrupt import StopFlag
 from tdrp_cli.rl.presets import OFF_POLICY
 from tdrp_cli.rl.run_dir import CURVE_FIELDS, EPISODE_FIELDS, RunDir
 
@@ -225,3 +226,15 @@ class Checkpoints(BaseCallback):
             save_checkpoint(self.model, self.run)
             while self._next <= self.num_timesteps:
                 self._next += self.every
+
+
+class StopOnSignal(BaseCallback):
+    """Ends `learn` at the first env step after a stop signal (SB3 stops when a callback's step
+    returns False), so the checkpoint that follows is written between two steps, not inside one."""
+
+    def __init__(self, flag: StopFlag):
+        super().__init__()
+        self.flag = flag
+
+    def _on_step(self) -> bool:
+        return not self.flag.stopped

@@ -14,94 +14,29 @@ import shlex
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import partial
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from tdrp_cli.artifacts import check_parent
-from tdrp_cli.envs import make_env, parse_env_spec
+from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError, PolicyError
+from tdrp_cli.interrupt import StopFlag, ignore_stop_signals
 from tdrp_cli.reward.interface import Reward, check_discount
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.callbacks import BestPolicy, Checkpoints, EpisodeStats, TrainProgress, save_atomically, save_checkpoint
-from tdrp_cli.rl.presets import LearnerPreset
+from tdrp_cli.rl.callbacks import (
+    BestPolicy,
+    Checkpoints,
+    EpisodeStats,
+    StopOnSignal,
+    TrainProgress,
+    save_atomically,
+    save_checkpoint,
+)
+from tdrp_cli.rl.config import TrainConfig, check_resume, check_same_reward, reward_header
 from tdrp_cli.rl.run_dir import RunDir
-
-# SAC's rollouts are `train_freq` steps long: a row of the learning curve (and a check of the best
-# policy, and a count towards online updates) every this many env steps instead.
-OFF_POLICY_ROW_STEPS = 1000
-ONLINE_FLAGS = {"drop_nonfinite": "--drop-nonfinite"}  # online options not named --online-<key>
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    env: str
-    run_dir: Path
-    learner: LearnerPreset  # PPOPreset or SACPreset: its `algo` says which learner runs
-    preset: str
-    timesteps: int = 300_000
-    seed: int = 0
-    reward_model: Path | None = None
-    init_policy: Path | None = None
-    online: bool = False
-    online_options: dict = field(default_factory=dict)
-    checkpoint_every: int = 50_000
-    resume: bool = False
-    vec_env: str = "auto"  # subproc | dummy | auto (dummy for the maze, whose steps are cheaper than IPC)
-
-    def __post_init__(self) -> None:
-        if self.timesteps < 1:
-            raise OptionError(f"--timesteps must be >= 1, got {self.timesteps}")
-        if self.vec_env not in ("auto", "subproc", "dummy"):
-            raise OptionError(f"--vec-env {self.vec_env!r}: expected auto, subproc or dummy")
-        if self.checkpoint_every < 1:
-            raise OptionError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
-        if self.online_options and not self.online:
-            flags = ", ".join(ONLINE_FLAGS.get(k, "--online-" + k) for k in self.online_options)
-            raise OptionError(f"{flags}: only with --online")
-        if self.online:
-            from tdrp_cli.rl.online import OnlineOptions
-
-            OnlineOptions.from_dict(self.online_options)  # a bad value fails here, before any file
-        parse_env_spec(self.env)
-
-    def to_dict(self) -> dict:
-        return {
-            "env": self.env,
-            "run_dir": str(self.run_dir),
-            "algo": self.algo,
-            "preset": self.preset,
-            "learner": self.learner.to_dict(),
-            "timesteps": self.timesteps,
-            "seed": self.seed,
-            "reward_model": str(self.reward_model) if self.reward_model else None,
-            "init_policy": str(self.init_policy) if self.init_policy else None,
-            "online": self.online,
-            "online_options": self.online_options,
-            "checkpoint_every": self.checkpoint_every,
-            "vec_env": self.vec_env_kind,
-        }
-
-    @property
-    def algo(self) -> str:
-        return self.learner.algo
-
-    @property
-    def row_steps(self) -> int:
-        """Env steps between rows of the learning curve: every PPO rollout makes one (1: each
-        rollout end); SAC's are `train_freq` steps long, so a row about every thousand steps."""
-        return max(self.learner.rollout_steps, OFF_POLICY_ROW_STEPS) if self.learner.off_policy else 1
-
-    @property
-    def vec_env_kind(self) -> str:
-        """SubprocVecEnv pays a pipe round trip per step: worth it for robosuite (about 7 ms a step),
-        not for the maze (0.1 ms a step; measured 4,700 env steps/s in one process against 1,500 over
-        8 processes on 2 cores)."""
-        if self.vec_env != "auto":
-            return self.vec_env
-        return "dummy" if parse_env_spec(self.env).family == "maze" or self.learner.num_envs == 1 else "subproc"
 
 
 @dataclass(frozen=True)
@@ -118,6 +53,8 @@ class TrainSummary:
     best_policy: Path | None = None  # best.zip: the best training success rate's policy
     best_success_rate: float = 0.0
     best_at: int | None = None
+    stopped_by: str | None = None  # the signal that interrupted the run (SIGINT, SIGTERM)
+    checkpoint: Path | None = None  # what an interrupted run kept: its checkpoint at `timesteps`
 
 
 def versions() -> dict[str, str]:
@@ -150,9 +87,14 @@ class _Inputs:
 
 def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     """Every input checked before any file is written: the spec, the reward model and its fit to
-    the env and the learner, the online data, the run directory."""
+    the env and the learner, the online data, the run directory (resumed: its record first)."""
+    run = RunDir(config.run_dir, config.algo)
+    if config.resume:
+        check_resume(config, run)
     if reward is None and config.reward_model is not None:
         reward = RewardModel.load(config.reward_model)
+    if config.resume:
+        check_same_reward(config, reward_header(config, reward), run)
     probe = make_env(config.env)  # a bad spec fails here
     obs_dim = probe.observation_space.shape[0]
     probe.close()
@@ -170,13 +112,11 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
 
         options = OnlineOptions.from_dict(config.online_options)
         logged = logged_episodes(options.data, obs_dim, "drop" if options.drop_nonfinite else "error")
-    run = RunDir(config.run_dir, config.algo)
-    if config.resume:
-        if not run.is_run():
-            raise OptionError(f"{run.path}: holds no run to resume (no {run.config.name})")
-    elif run.path.exists() and any(run.path.iterdir()):
-        raise OptionError(f"{run.path}: already holds files; pass --resume to continue that run, or a new directory")
-    else:
+    if not config.resume:
+        if run.path.exists() and any(run.path.iterdir()):
+            raise OptionError(
+                f"{run.path}: already holds files; pass --resume to continue that run, or a new directory"
+            )
         check_parent(run.path)
     return _Inputs(reward, logged, obs_dim)
 
@@ -185,9 +125,7 @@ def _write_records(config: TrainConfig, run: RunDir, reward: Reward | None) -> N
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     # what the learner was given, after the preset's caps (PPO: batch_size <= n_steps * num_envs)
     used = {k: v for k, v in config.learner.kwargs().items() if k != "policy_kwargs"}
-    header = None if reward is None else {"path": str(config.reward_model) if config.reward_model else None}
-    if reward is not None:
-        header.update(reward.describe())
+    header = reward_header(config, reward)
     resolved = {**config.to_dict(), "learner_used": used, "reward": header, "started": stamp}
     run.write_json(run.resume_config(stamp) if config.resume else run.config, resolved)
     with open(run.command, "a") as stream:
@@ -199,10 +137,18 @@ def _vec_env(config: TrainConfig):
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    cls = SubprocVecEnv if config.vec_env_kind == "subproc" else DummyVecEnv
-    return make_vec_env(
-        partial(make_env, config.env), n_envs=config.learner.num_envs, seed=config.seed, vec_env_cls=cls
-    )
+    if config.vec_env_kind == "subproc":
+        cls, factory = SubprocVecEnv, partial(_worker_env, config.env)
+    else:
+        cls, factory = DummyVecEnv, partial(make_env, config.env)
+    return make_vec_env(factory, n_envs=config.learner.num_envs, seed=config.seed, vec_env_cls=cls)
+
+
+def _worker_env(spec: str):
+    """An env in a SubprocVecEnv worker, deaf to the stop signals: the parent stops between two
+    steps and closes its workers once the checkpoint is written."""
+    ignore_stop_signals()
+    return make_env(spec)
 
 
 def _resumed(config: TrainConfig, run: RunDir, env):
@@ -311,29 +257,31 @@ def _build(
     return _Session(run, env, model, stats, keeper, callbacks), max(config.timesteps - done_steps, 0)
 
 
-def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[bool, float]:
-    """PPO for `remaining` steps; a SIGINT saves a checkpoint. (interrupted, seconds)"""
+def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[StopFlag, Path | None, float]:
+    """The learner for `remaining` steps. SIGINT or SIGTERM ends it at the next env step and a
+    checkpoint is written, with a second signal held off until it is complete. (the flag, the
+    checkpoint of an interrupted run, seconds)"""
     from stable_baselines3.common.callbacks import CallbackList
 
-    model, started, interrupted = session.model, time.perf_counter(), False
-    try:
-        model.learn(
-            total_timesteps=remaining,
-            callback=CallbackList(session.callbacks),
-            reset_num_timesteps=not config.resume,
-            progress_bar=False,
-        )
-    except KeyboardInterrupt:
-        interrupted = True
-        save_checkpoint(model, session.run)
-    finally:
-        session.env.close()
-    return interrupted, time.perf_counter() - started
+    model, started, stop, checkpoint = session.model, time.perf_counter(), StopFlag(), None
+    with stop.held():
+        try:
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList([*session.callbacks, StopOnSignal(stop)]),
+                reset_num_timesteps=not config.resume,
+                progress_bar=False,
+            )
+            if stop.stopped:
+                checkpoint = save_checkpoint(model, session.run)
+        finally:
+            session.env.close()
+    return stop, checkpoint, time.perf_counter() - started
 
 
-def _summarise(session: _Session, interrupted: bool, seconds: float) -> TrainSummary:
+def _summarise(session: _Session, stop: StopFlag, checkpoint: Path | None, seconds: float) -> TrainSummary:
     """The final policy (unless interrupted) and summary.json."""
-    run, model = session.run, session.model
+    run, model, interrupted = session.run, session.model, stop.stopped
     if not interrupted:
         save_atomically(model, run.policy)
     summary = session.stats.summary()
@@ -351,6 +299,8 @@ def _summarise(session: _Session, interrupted: bool, seconds: float) -> TrainSum
         run.best_policy if best["timesteps"] is not None else None,
         best["success_rate"],
         best["timesteps"],
+        stop.signal_name,
+        checkpoint,
     )
     paths = {key: str(value) for key, value in result.__dict__.items() if isinstance(value, Path)}
     run.write_json(run.summary, {**result.__dict__, **paths})
@@ -363,7 +313,8 @@ def train(
     on_start: Callable[[], None] | None = None,
     reward: Reward | None = None,
 ) -> TrainSummary:
-    """Run the learner as `config` says; a SIGINT saves a checkpoint and returns (interrupted=True).
+    """Run the learner as `config` says; SIGINT or SIGTERM saves a checkpoint and returns
+    (interrupted=True, stopped_by the signal's name).
 
     `reward` passes a `Reward` object instead of `config.reward_model` (benchmarks use it for
     distances that are not encoders, such as a maze's true shortest path).
@@ -372,5 +323,5 @@ def train(
     session, remaining = _build(config, inputs, on_progress)
     if on_start is not None:
         on_start()
-    interrupted, seconds = _learn(config, session, remaining)
-    return _summarise(session, interrupted, seconds)
+    stop, checkpoint, seconds = _learn(config, session, remaining)
+    return _summarise(session, stop, checkpoint, seconds)

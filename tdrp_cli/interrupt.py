@@ -1,0 +1,89 @@
+"""Ctrl-C and SIGTERM, one rule for every command: stop at the next safe point, finish the file
+being written, exit 128 + the signal's number (130 for SIGINT, 143 for SIGTERM).
+
+Long loops (collect's episodes, train's env steps) hold a `StopFlag` while they run: a signal only
+sets it, the loop stops between two steps, and whatever is saved after that (the episode file's
+footer, train's checkpoint) is written with the flag still held, so a second Ctrl-C cannot cut the
+save in half. Elsewhere SIGTERM raises `Terminated`, a KeyboardInterrupt, so the same clean-up runs
+as for Ctrl-C (temporary files removed, no half output).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_received: list[int] = []  # the signals that stopped work in this process, in order
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where SIGINT raises KeyboardInterrupt."""
+
+
+def received(signum: int) -> None:
+    _received.append(signum)
+
+
+def exit_code(default: int = signal.SIGINT) -> int:
+    """The shell's code for work ended by the first stop signal this process received."""
+    return 128 + (_received[0] if _received else default)
+
+
+def _raise_terminated(signum, frame) -> None:
+    received(signum)
+    raise Terminated()
+
+
+def raise_on_sigterm() -> None:
+    """SIGTERM behaves like Ctrl-C outside the loops that hold a StopFlag (the command line's
+    entry point installs it)."""
+    signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def ignore_stop_signals() -> None:
+    """For worker processes whose parent decides when they stop (SubprocVecEnv's env workers): a
+    Ctrl-C reaches the whole process group, and a worker that died of it would leave the parent
+    unable to finish its step or its checkpoint."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; checked between steps, so no write is ever cut in half.
+
+    Used as a handler (`signal.signal(SIGINT, flag)`) or, for both signals at once, with `held()`.
+    `count` says how many signals came (a second Ctrl-C while a checkpoint is written is counted,
+    not obeyed)."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+        self.signum: int | None = None
+        self.count = 0
+
+    def __call__(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+            received(signum)
+        self.stopped = True
+        self.count += 1
+
+    def install(self) -> None:
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, self)
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[StopFlag]:
+        """The flag handles both stop signals inside the block; the previous handlers after it."""
+        previous = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+        self.install()
+        try:
+            yield self
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+    @property
+    def signal_name(self) -> str | None:
+        return None if self.signum is None else signal.Signals(self.signum).name
