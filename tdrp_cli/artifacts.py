@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,22 @@ def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
         torch.save(payload, tmp)
 
 
+def load_failure(exc: Exception) -> str:
+    """Why `torch.load(weights_only=True)` refused a file, in a few words (torch's own message
+    runs to seven lines and advises `weights_only=False`, which tdrp never does)."""
+    text = str(exc)
+    blocked = re.search(r"GLOBAL ([\w.]+)", text)
+    if "Weights only load failed" in text:
+        what = f"a pickled {blocked.group(1)}" if blocked else "pickled Python objects"
+        return f"it holds {what}, and tdrp loads only tensors and plain data, never running code from a file"
+    if isinstance(exc, KeyError) or "invalid load key" in text:
+        return "unrecognised contents: not written by torch.save"
+    if "zip archive" in text:
+        return "a damaged or truncated torch file"
+    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+    return first[:160]
+
+
 def read_torch_file(path: Path, kind: str, fmt: str, version: int) -> dict[str, Any]:
     """`torch.load(weights_only=True)` of a versioned tdrp file (format `fmt`, `version`), with
     every failure turned into a one-line error."""
@@ -82,8 +99,7 @@ def read_torch_file(path: Path, kind: str, fmt: str, version: int) -> dict[str, 
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds on a foreign or damaged file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelFileError(f"{path}: not a {kind} file ({first[:160]})") from None
+        raise ModelFileError(f"{path}: not a {kind} file ({load_failure(exc)})") from None
     if not isinstance(payload, dict) or "format" not in payload:
         raise ModelFileError(f"{path}: not a {kind} file (no format header)")
     if payload["format"] != fmt:

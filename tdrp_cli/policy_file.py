@@ -13,6 +13,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from tdrp_cli.artifacts import load_failure
 from tdrp_cli.errors import PolicyError
 
 _CONSTANT = re.compile(r"ConstantSchedule\(val=([-+0-9.eE]+)\)")
@@ -112,6 +113,5 @@ def load_policy(path: Path, env, algo: str | None = None, custom: dict[str, Any]
     learner = {"ppo": PPO, "sac": SAC}[found]
     try:
         return learner.load(path, custom_objects={**replaced, **(custom or {})}, device="cpu")
-    except Exception as exc:  # shape mismatches in the state dict, a foreign zip, ...
-        first = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
-        raise PolicyError(f"{path}: cannot load as a {found.upper()} policy ({first})") from None
+    except Exception as exc:  # shape mismatches in the state dict, a blocked pickle, a foreign zip, ...
+        raise PolicyError(f"{path}: cannot load as a {found.upper()} policy ({load_failure(exc)})") from None

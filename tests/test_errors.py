@@ -3,7 +3,10 @@ and nothing already written is lost."""
 
 from __future__ import annotations
 
+import io
+import os
 import uuid
+import zipfile
 
 import pytest
 from conftest import run_tdrp
@@ -94,6 +97,44 @@ def test_bad_policy_zip(tmp_path):
     (tmp_path / "bad.zip").write_bytes(b"not a zip")
     result = run_tdrp("collect", "maze:umaze", "--policy", tmp_path / "bad.zip", "-o", tmp_path / "x.mcap")
     assert result.code == 2 and "bad.zip: not a stable-baselines3 zip" in result.error_line()
+
+
+class _RunsCode:
+    """A pickle that, if ever unpickled, creates the marker file: no tdrp load may run it."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_files_that_would_run_code_are_refused_in_one_line(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    marker = tmp_path / "ran"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "tdrp.encoder", "payload": _RunsCode(marker)}, evil)
+    for command in (["eval-encoder", evil, tmp_path / "none.mcap"], ["shape", evil, evil, "-o", tmp_path / "r.pt"]):
+        result = run_tdrp(*command)
+        assert result.code == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert "evil.pt: not a tdrp encoder file (it holds a pickled posix.system" in result.error_line()
+    policy = tmp_path / "policy.zip"
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, batch_size=64, device="cpu").save(policy)
+    swapped = tmp_path / "swapped.zip"
+    with zipfile.ZipFile(policy) as source, zipfile.ZipFile(swapped, "w") as target:
+        for item in source.namelist():
+            data = source.read(item)
+            if item == "policy.pth":
+                buffer = io.BytesIO()
+                torch.save({"weights": _RunsCode(marker)}, buffer)
+                data = buffer.getvalue()
+            target.writestr(item, data)
+    result = run_tdrp("collect", "gym:Pendulum-v1", "--policy", swapped, "-o", tmp_path / "x.mcap")
+    assert result.code == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "swapped.zip: cannot load as a PPO policy (it holds a pickled posix.system" in result.error_line()
+    assert not marker.exists() and not (tmp_path / "x.mcap").exists()
 
 
 def test_existing_output_is_never_overwritten_without_force(tmp_path, tiny_dataset):
