@@ -20,21 +20,26 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from tdrp_cli.errors import ModelFileError, OptionError
+from tdrp_cli.errors import ModelFileError, OptionError, OutputError
 
 TEMP_SUFFIX = ".tmp"
 
 
 def check_parent(path: Path) -> None:
+    """Where `path` goes exists and takes new files: checked before the work, not after it."""
     parent = path.parent
     if not parent.exists():
         raise OptionError(f"{parent}: no such directory")
     if not parent.is_dir():
         raise OptionError(f"{parent}: not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OptionError(f"{parent}: not writable, so {path.name} cannot be written there")
 
 
 def check_new_output(path: Path, force: bool) -> None:
     """Refuse to overwrite a file unless `force`, and to write where no directory is."""
+    if path.is_dir():  # --force or not: the output is a file, and a directory is never replaced
+        raise OptionError(f"{path}: is a directory; give a file name")
     if path.exists() and not force:
         raise OptionError(f"{path}: already exists; pass --force to overwrite it")
     check_parent(path)
@@ -53,10 +58,20 @@ def atomic_output(path: Path, suffix: str = TEMP_SUFFIX) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk, a size limit, a directory where the file goes
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise write_failure(path, exc) from None
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def write_failure(path: Path, exc: Exception, kept: str = "nothing was replaced") -> OutputError:
+    """One line for a write that failed: the file, the OS's reason, what is left."""
+    reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0][:120]
+    return OutputError(f"{path}: cannot write it ({reason}); {kept}")
 
 
 def write_text_atomically(path: Path, text: str) -> None:
@@ -68,7 +83,10 @@ def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
     import torch  # here, not at import: every command loads this module, few save tensors
 
     with atomic_output(path) as tmp:
-        torch.save(payload, tmp)
+        try:
+            torch.save(payload, tmp)
+        except RuntimeError as exc:  # torch's C++ writer reports a failed write as a RuntimeError
+            raise OSError(0, f"the write failed ({str(exc).splitlines()[0][:80]}): is the disk full?") from None
 
 
 def load_failure(exc: Exception) -> str:

@@ -35,6 +35,11 @@ class NonFiniteDataError(DatasetError):
     """A dataset whose observations, actions, rewards or final states hold NaN or inf."""
 
 
+class OutputError(TdrpError):
+    """An output that could not be written (a full disk, a file size limit, no permission); what
+    was there before is left as it was."""
+
+
 class TrainingError(TdrpError):
     """A fit that cannot give a usable result: a loss or weights that became NaN or inf."""
 

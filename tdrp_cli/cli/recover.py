@@ -27,13 +27,22 @@ def recover_command(
                 "kept_steps": report.kept_steps,
                 "dropped_episodes": report.dropped_episodes,
                 "dropped_steps": report.dropped_steps,
+                "missing_episodes": report.missing_episodes,
+                "damaged_regions": report.damaged_regions,
+                "unreadable_bytes": report.unreadable_bytes,
                 "was_complete": report.was_complete,
                 "output": str(report.output),
             }
         )
         return
     note = " (the input was already complete)" if report.was_complete else ""
+    damage = (
+        f", {report.missing_episodes} episode(s) in {report.damaged_regions} damaged region(s)"
+        if report.damaged_regions or report.missing_episodes
+        else ""
+    )
     typer.echo(
         f"kept {report.kept_episodes} episodes ({report.kept_steps} steps), lost {report.dropped_episodes} "
-        f"unfinished episode(s) ({report.dropped_steps} steps) -> {report.output}{note}"
+        f"unfinished episode(s) ({report.dropped_steps} steps){damage}, {report.unreadable_bytes} bytes "
+        f"unreadable -> {report.output}{note}"
     )

@@ -209,21 +209,29 @@ def step_count(path: Path) -> int | None:
 
 
 def _decompress(chunk: Chunk, path: Path) -> bytes:
-    if chunk.compression == "zstd":
-        import zstandard
-
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise DatasetError(f"{path}: unsupported chunk compression {chunk.compression!r}")
+    try:
+        data = _inflate(chunk, path)
+    except DatasetError:
+        raise
+    except Exception:  # zstd's and lz4's errors on damaged bytes have no common base but Exception
+        raise DatasetError(f"{path}: corrupt chunk (it does not decompress); run tdrp recover") from None
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise DatasetError(f"{path}: corrupt chunk (CRC mismatch); run tdrp recover")
     return data
+
+
+def _inflate(chunk: Chunk, path: Path) -> bytes:
+    if chunk.compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    if chunk.compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(chunk.data)
+    if chunk.compression == "":
+        return chunk.data
+    raise DatasetError(f"{path}: unsupported chunk compression {chunk.compression!r}")
 
 
 class ShardDecoder:

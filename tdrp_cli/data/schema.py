@@ -185,6 +185,7 @@ class DatasetMeta:
     maze_name: str | None = None  # the layout's name: built-in, generated (`random?seed=...`) or file
     maze_rows: list[str] | None = None  # its ASCII rows: `#` wall, `.` free, `S` start, `G` goal
     maze_ratio: float | None = None  # shortest path / straight line, start to goal (MazeLayout.path_ratio)
+    first_episode: int | None = None  # the shard's first episode number: recover counts a lost first one
 
     def to_record(self) -> dict[str, str]:
         out = {}
@@ -208,6 +209,7 @@ class DatasetMeta:
             "action_names": json.loads,
             "maze_rows": _string_list,
             "maze_ratio": float,
+            "first_episode": int,
         }
         values = {}
         for name in cls.__dataclass_fields__:

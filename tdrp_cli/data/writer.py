@@ -6,6 +6,7 @@ unfinished shard for a finished one; a recorder killed mid-run loses only its op
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from tdrp_cli import __version__
+from tdrp_cli.artifacts import write_failure
 from tdrp_cli.data.schema import (
     EPISODE_TOPIC,
     EPISODE_TYPE,
@@ -81,15 +83,35 @@ class TrajectoryWriter:
         self.episodes = 0
         self.steps = 0
         self._stream = open(active_path(self.path), "wb")  # noqa: SIM115 (closed by close/abandon)
-        self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"tdrp-cli/{__version__}")
-        self._writer.add_metadata(METADATA_NAME, meta.to_record())
-        schema = schema_data()
-        step_schema = self._writer.register_schema(STEP_TYPE, "protobuf", schema)
-        episode_schema = self._writer.register_schema(EPISODE_TYPE, "protobuf", schema)
-        self._step_channel = self._writer.register_channel(STEP_TOPIC, "protobuf", step_schema)
-        self._episode_channel = self._writer.register_channel(EPISODE_TOPIC, "protobuf", episode_schema)
-        self._writer.flush()
+        with self._failing_writes():
+            self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=f"tdrp-cli/{__version__}")
+            self._writer.add_metadata(METADATA_NAME, meta.to_record())
+            schema = schema_data()
+            step_schema = self._writer.register_schema(STEP_TYPE, "protobuf", schema)
+            episode_schema = self._writer.register_schema(EPISODE_TYPE, "protobuf", schema)
+            self._step_channel = self._writer.register_channel(STEP_TOPIC, "protobuf", step_schema)
+            self._episode_channel = self._writer.register_channel(EPISODE_TOPIC, "protobuf", episode_schema)
+            self._writer.flush()
+            self._stream.flush()
+
+    @contextlib.contextmanager
+    def _failing_writes(self):
+        """A failed write (full disk, size limit) as one error naming the file and what it kept:
+        the finished episodes stay in the `.active` file for `tdrp recover`; an `.active` file
+        with none is removed. The final name is never touched, so a previous shard survives."""
+        try:
+            yield
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self._stream.close()
+            active = active_path(self.path)
+            if self.episodes == 0:
+                active.unlink(missing_ok=True)
+                kept = "no episode was finished, and nothing is left"
+            else:
+                kept = f"its {self.episodes} finished episode(s) are kept: tdrp recover {active} -o {self.path}"
+            raise write_failure(active, exc, kept) from None
 
     def write_episode(self, ep: EpisodeRecord) -> None:
         """Append one episode and flush it to disk as its own chunk."""
@@ -109,9 +131,10 @@ class TrajectoryWriter:
         size = self.layout.size
         add = self._writer.add_message
         channel, dt = self._step_channel, self._dt_ns
-        for t in range(ep.length):
-            stamp = start + t * dt
-            add(channel, stamp, raw[t * size : (t + 1) * size], stamp, sequence=self.steps + t)
+        with self._failing_writes():  # a full chunk is written as the messages come
+            for t in range(ep.length):
+                stamp = start + t * dt
+                add(channel, stamp, raw[t * size : (t + 1) * size], stamp, sequence=self.steps + t)
         end = start + ep.length * dt
         summary = self._episode_cls(
             episode=ep.episode,
@@ -123,8 +146,10 @@ class TrajectoryWriter:
             seed=ep.seed,
             final_obs=ep.final_obs.astype(np.float32).tolist(),
         )
-        add(self._episode_channel, end, summary.SerializeToString(), end, sequence=self.episodes)
-        self._writer.flush()
+        with self._failing_writes():
+            add(self._episode_channel, end, summary.SerializeToString(), end, sequence=self.episodes)
+            self._writer.flush()
+            self._stream.flush()  # on disk before it counts as kept
         self._next_time = end + dt
         self.episodes += 1
         self.steps += ep.length
@@ -133,11 +158,12 @@ class TrajectoryWriter:
         """Write the summary and footer, then rename the shard to its final name."""
         if self._stream.closed:
             return self.path
-        self._writer.finish()
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
-        self._stream.close()
-        os.replace(active_path(self.path), self.path)
+        with self._failing_writes():
+            self._writer.finish()
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            self._stream.close()
+            os.replace(active_path(self.path), self.path)
         return self.path
 
     def abandon(self) -> None:
