@@ -54,8 +54,20 @@ BENCH = Path(__file__).resolve().parent
 # Picked once, before any run, from a range no test or experiment had used (tests use 0..49, 3, 7,
 # 11; the hand-made mazes are not generated). Never to be changed for a better figure.
 LAYOUT_SEEDS = tuple(range(9001, 9011))
-ARMS = ("raw", "qrl", "true")
-ARM_LABELS = {"raw": "raw PPO", "qrl": "default reward model (qrl)", "true": "true shortest path"}
+REWARDS = ("raw", "qrl", "true")
+# An arm is a reward, with PPO as the maze preset has it, or `-squash`: with bounded actions
+# (`train --squash`). The plain preset's Gaussian mean drifts past the action bounds and its policies
+# end pinned to walls (measured on these layouts, README); the squashed arms measure that remedy.
+SQUASHED = "-squash"
+ARMS = (*REWARDS, *(r + SQUASHED for r in REWARDS))
+_REWARD_LABELS = {"raw": "raw PPO", "qrl": "default reward model (qrl)", "true": "true shortest path"}
+ARM_LABELS = {
+    arm: _REWARD_LABELS[arm.removesuffix(SQUASHED)] + (", squashed" if arm.endswith(SQUASHED) else "") for arm in ARMS
+}
+
+
+def arm_learner(arm: str, scale: Scale) -> LearnerPreset:
+    return scale.ppo.with_overrides(squash=True) if arm.endswith(SQUASHED) else scale.ppo
 
 
 @dataclass(frozen=True)
@@ -124,6 +136,7 @@ def distance_row(root: Path, seed: int, scale: Scale) -> dict:
 
 
 def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
+    arm = arm.removesuffix(SQUASHED)
     if arm == "raw":
         return None
     data, _ = layout_data(root, seed, scale)
@@ -153,7 +166,7 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         f"layout{seed}-{arm}-seed{ppo_seed}",
         arm_reward(root, seed, arm, scale),
         env=env,
-        learner=scale.ppo,
+        learner=arm_learner(arm, scale),
         preset="maze",
         timesteps=scale.steps,
         seed=ppo_seed,
@@ -228,6 +241,23 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
             f"- {label}: median {np.median(values):.2f}, worst {min(values):.2f}, >= 0.9 on "
             f"{sum(v >= 0.9 for v in values)} of {len(values)}"
         )
+    text += _outcomes(distances, shaping)
+    png = out.parent / "results" / "layouts-grid.png"
+    png.parent.mkdir(parents=True, exist_ok=True)
+    grid_figure(root, scale, distances, shaping, png)
+    text += [
+        "",
+        f"![landscapes of the qrl distance over every layout, with where each arm's policy ended](results/{png.name})",
+        "",
+    ]
+    out.write_text("\n".join(text) + "\n")
+    print(f"wrote {out}")
+
+
+def _outcomes(distances: list, shaping: list) -> list[str]:
+    """Each arm's distribution over layouts, the comparisons between arms, and how well each
+    distance figure predicts the learned-reward arms' success."""
+    text = []
     outcome = {}
     for arm in ARMS:
         per_layout = [
@@ -241,33 +271,42 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
                 f"- {ARM_LABELS[arm]}, best.zip evaluated: median {np.median(done):.0%}, worst {done.min():.0%}, "
                 f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
             )
-    ok = ~np.isnan(outcome["qrl"]) & ~np.isnan(outcome["raw"]) & ~np.isnan(outcome["true"])
-    if ok.any():
-        weak = ok & (outcome["raw"] < 0.5)
-        beats = int((outcome["qrl"][weak] > outcome["raw"][weak]).sum())
-        half = int((outcome["qrl"][ok] >= 0.5 * outcome["true"][ok]).sum())
+    for family in ("", SQUASHED):
+        raw, qrl, true = (outcome[r + family] for r in REWARDS)
+        ok = ~np.isnan(qrl) & ~np.isnan(raw) & ~np.isnan(true)
+        if not ok.any():
+            continue
+        weak = ok & (raw < 0.5)
+        beats = int((qrl[weak] > raw[weak]).sum())
+        half = int((qrl[ok] >= 0.5 * true[ok]).sum())
+        which = "squashed PPO" if family else "PPO as the maze preset has it"
         text += [
-            f"- where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on {beats}",
-            f"- the reward model reaches half of the true-distance arm or more on {half} of {int(ok.sum())} layouts",
+            f"- {which}: where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on "
+            f"{beats}; it reaches half of the true-distance arm or more on {half} of {int(ok.sum())} layouts",
         ]
+    for reward in REWARDS:
+        plain, squashed = outcome[reward], outcome[reward + SQUASHED]
+        both = ~np.isnan(plain) & ~np.isnan(squashed)
+        if both.any():
+            text.append(
+                f"- {_REWARD_LABELS[reward]}: squashed better on {int((squashed[both] > plain[both]).sum())}, "
+                f"worse on {int((squashed[both] < plain[both]).sum())}, level on "
+                f"{int((squashed[both] == plain[both]).sum())} of {int(both.sum())} layouts (best.zip evaluated)"
+            )
+    for arm in ("qrl", "qrl" + SQUASHED):
+        ok = ~np.isnan(outcome[arm])
+        if ok.sum() < 2:
+            continue
         text += [
             "",
-            "Rank correlation (Spearman, over layouts) of each distance figure with the qrl arm's evaluated success:",
+            f"Rank correlation (Spearman, over layouts) of each distance figure with the {arm} arm's "
+            "evaluated success:",
             "",
         ]
         for key in ("qrl_descent", "qrl_goal_set_descent", "qrl_spearman_goal"):
             figure_values = np.array([d[key] for d in distances])[ok]
-            text.append(f"- {key}: {spearman(figure_values, outcome['qrl'][ok]):.2f}")
-    png = out.parent / "results" / "layouts-grid.png"
-    png.parent.mkdir(parents=True, exist_ok=True)
-    grid_figure(root, scale, distances, shaping, png)
-    text += [
-        "",
-        f"![landscapes of the qrl distance over every layout, with where each arm's policy ended](results/{png.name})",
-        "",
-    ]
-    out.write_text("\n".join(text) + "\n")
-    print(f"wrote {out}")
+            text.append(f"- {key}: {spearman(figure_values, outcome[arm][ok]):.2f}")
+    return text
 
 
 def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: Path) -> None:
@@ -279,7 +318,14 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows + 0.5), squeeze=False)
     for ax in axes.flat[count:]:
         ax.axis("off")
-    markers = {"raw": ("o", "white"), "qrl": ("s", "red"), "true": ("^", "gold")}
+    markers = {
+        "raw": ("o", "white"),
+        "qrl": ("s", "red"),
+        "true": ("^", "gold"),
+        "raw-squash": ("o", "silver"),
+        "qrl-squash": ("s", "magenta"),
+        "true-squash": ("^", "orange"),
+    }
     for ax, d in zip(axes.flat, distances, strict=False):
         seed = d["layout"]
         layout = layout_of(seed, scale)
@@ -318,7 +364,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     fig.suptitle(
         "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
         "where each arm's best policy ended its evaluation episodes: raw PPO white circle, qrl reward red square, "
-        "true distance gold triangle (filled: success)",
+        "true distance gold triangle; squashed arms silver, magenta, orange (filled: success)",
         fontsize=9,
     )
     fig.tight_layout()
@@ -326,12 +372,25 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     plt.close(fig)
 
 
+def _saved(store: Path, rows: dict, kind: str) -> dict:
+    """`rows` with its newest row of `kind` merged into the store as it is on disk now (another
+    process may be filling other arms of the same store), written under a temporary name."""
+    on_disk = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
+    key = (lambda r: r["layout"]) if kind == "distance" else (lambda r: (r["layout"], r["arm"], r["seed"]))
+    known = {key(r) for r in on_disk[kind]}
+    on_disk[kind] += [r for r in rows[kind] if key(r) not in known]
+    tmp = store.with_name(store.name + ".tmp")
+    tmp.write_text(json.dumps(on_disk, indent=1))
+    tmp.replace(store)
+    return on_disk
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         prog="python -m bench.bench_layouts", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--parts", default="distance,shaping,report")
-    parser.add_argument("--arms", default=",".join(ARMS))
+    parser.add_argument("--arms", default=",".join(ARMS), help=f"Comma-separated, of {', '.join(ARMS)}.")
     parser.add_argument("--seeds", default="0", help="PPO seeds, comma-separated (e.g. 0,1,2).")
     parser.add_argument("--layouts", default=None, help="A subset of the layout seeds, comma-separated.")
     parser.add_argument("--out", type=Path, default=cache_root() / "layouts", help="Cache (bench.lib.cache).")
@@ -350,7 +409,7 @@ def main() -> None:
         for seed in chosen:
             if seed not in done:
                 rows["distance"].append(distance_row(args.out, seed, scale))
-                store.write_text(json.dumps(rows, indent=1))
+                rows = _saved(store, rows, "distance")
                 print(json.dumps(rows["distance"][-1]), flush=True)
     if "shaping" in parts:
         done = {(r["layout"], r["arm"], r["seed"]) for r in rows["shaping"]}
@@ -359,7 +418,7 @@ def main() -> None:
                 for arm in args.arms.split(","):
                     if (seed, arm, ppo_seed) not in done:
                         rows["shaping"].append(shaping_row(args.out, seed, arm, ppo_seed, scale))
-                        store.write_text(json.dumps(rows, indent=1))
+                        rows = _saved(store, rows, "shaping")
                         row = rows["shaping"][-1]
                         print(
                             f"layout {seed} {arm} seed {ppo_seed}: end {row['final']:.0%} best {row['best']:.0%} "

@@ -437,3 +437,16 @@ def test_online_option_errors_name_the_problem_and_write_nothing(models, tmp_pat
         result = run_tdrp("train", ENV, "-o", tmp_path / f"run{i}", "--timesteps", "512", *args)
         assert result.code == 2 and message in result.error_line(), result.stderr
         assert not (tmp_path / f"run{i}").exists()
+
+
+def test_squash_bounds_the_policy_and_is_recorded_only_when_set(tmp_path):
+    run = tmp_path / "run"
+    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "256", "--squash", *TINY_PPO, "--json")
+    assert result.code == 0, result.stderr
+    files = RunDir(run)
+    assert json.loads(files.config.read_text())["learner"]["squash"] is True
+    model = PPO.load(files.policy, device="cpu")
+    assert model.use_sde and model.policy.squash_output
+    plain = tmp_path / "plain"
+    assert run_tdrp("train", ENV, "-o", plain, "--timesteps", "128", *TINY_PPO).code == 0
+    assert "squash" not in json.loads(RunDir(plain).config.read_text())["learner"]  # as records made before it

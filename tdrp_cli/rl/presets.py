@@ -14,9 +14,11 @@ from tdrp_cli.envs.spec import MAX_PROCESSES, EnvSpec
 from tdrp_cli.errors import OptionError
 
 
-def setting(default, flag: str, help: str):
-    """A preset field that is also a command-line option."""
-    return field(default=default, metadata={"flag": flag, "help": help})
+def setting(default, flag: str, help: str, added_later: bool = False):
+    """A preset field that is also a command-line option. An `added_later` setting (one that came
+    after runs were recorded) is written into records (config.json, the benches' cache keys) only
+    when it is not at its default, so a record made before it existed reads, and is keyed, the same."""
+    return field(default=default, metadata={"flag": flag, "help": help, "added_later": added_later})
 
 
 class LearnerPreset:
@@ -57,7 +59,9 @@ class LearnerPreset:
         ]
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "net_arch": list(self.net_arch)}
+        later = {f.name: f.default for f in fields(self) if f.metadata.get("added_later")}
+        values = {k: v for k, v in asdict(self).items() if k not in later or v != later[k]}
+        return {**values, "net_arch": list(self.net_arch)}
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,13 @@ class PPOPreset(LearnerPreset):
     n_epochs: int = setting(8, "--n-epochs", "Epochs per update.")
     clip_range: float = setting(0.2, "--clip-range", "PPO clip range.")
     net_arch: tuple[int, ...] = setting((256, 128, 64), "--net-arch", "Policy and value MLP sizes, e.g. 256,128,64.")
+    squash: bool = setting(
+        False,
+        "--squash",
+        "Bounded actions: tanh of a state-dependent Gaussian (SB3's gSDE with squash_output), so the "
+        "policy's mean cannot drift past the action bounds, where clipped actions stop exploring.",
+        added_later=True,
+    )
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
@@ -98,7 +109,11 @@ class PPOPreset(LearnerPreset):
             "batch_size": min(self.batch_size, self.n_steps * self.num_envs),
             "n_epochs": self.n_epochs,
             "clip_range": self.clip_range,
-            "policy_kwargs": {"net_arch": {"pi": list(self.net_arch), "vf": list(self.net_arch)}},
+            "policy_kwargs": {
+                "net_arch": {"pi": list(self.net_arch), "vf": list(self.net_arch)},
+                **({"squash_output": True} if self.squash else {}),
+            },
+            **({"use_sde": True} if self.squash else {}),
         }
 
     @property
@@ -176,7 +191,7 @@ def flag_of(name: str) -> str:
 
 def settings() -> list[tuple[str, str, type, str]]:
     """(field name, flag, type, help) of every command-line setting of every learner, each once."""
-    hints = {"int": int, "float": float, "str": str, "tuple[int, ...]": tuple}
+    hints = {"int": int, "float": float, "str": str, "bool": bool, "tuple[int, ...]": tuple}
     owners: dict[str, list[str]] = {}
     seen: dict[str, tuple[str, str, type, str]] = {}
     for algo, preset_class in LEARNERS.items():
