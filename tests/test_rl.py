@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+import types
 
 import numpy as np
 import pytest
@@ -450,3 +451,25 @@ def test_squash_bounds_the_policy_and_is_recorded_only_when_set(tmp_path):
     plain = tmp_path / "plain"
     assert run_tdrp("train", ENV, "-o", plain, "--timesteps", "128", *TINY_PPO).code == 0
     assert "squash" not in json.loads(RunDir(plain).config.read_text())["learner"]  # as records made before it
+
+
+def test_a_diverging_online_update_is_undone_and_the_reward_kept(tiny_dataset):
+    """An online encoder update whose loss or weights go non-finite must not end (or poison) the
+    policy's run: the update is undone, a warning says so, the next update starts from good weights."""
+    from stable_baselines3.common.logger import configure
+
+    from tdrp_cli.encoder.fit import FitConfig, Trainer
+    from tdrp_cli.errors import TdrpWarning
+    from tdrp_cli.rl.online import OnlineTDRP, logged_episodes
+
+    data = logged_episodes((str(tiny_dataset),), 10)
+    callback = OnlineTDRP(env=None, initial=None, options={"method": "tdrp", "step": 2, "epochs": 3})
+    callback.model = types.SimpleNamespace(logger=configure(None, []))  # what a learner gives its callbacks
+    callback.trainer = Trainer(FitConfig(method="tdrp", step=2, lr=1e30, hidden=(16,), dim=4), data, None)
+    before = {k: v.clone() for k, v in callback.trainer.encoder.state_dict().items()}
+    with pytest.warns(TdrpWarning, match="diverged"):
+        assert callback._update_encoder(data) is False
+    after = callback.trainer.encoder.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before) and callback.diverged == 1
+    callback.trainer.optimizer.param_groups[0]["lr"] = 1e-3
+    assert callback._update_encoder(data) is True  # the next update, at a sane rate, goes on from the good weights

@@ -16,6 +16,8 @@ and waits for a first success if there are none.
 from __future__ import annotations
 
 import copy
+import math
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +26,10 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from tdrp_cli.data.reader import episode_offsets, load_dataset
+from tdrp_cli.encoder.finite import check_finite_weights
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer
 from tdrp_cli.encoder.objectives import DEFAULT_STEP, method
-from tdrp_cli.errors import DatasetError, OptionError
+from tdrp_cli.errors import DatasetError, OptionError, TdrpWarning, TrainingError
 from tdrp_cli.goals import cluster_goals
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.presets import START_SHAPING, start_scaled_lambda
@@ -101,6 +104,7 @@ class OnlineTDRP(BaseCallback):
         self.trainer: Trainer | None = None
         self.rollouts = 0
         self.updates = 0
+        self.diverged = 0  # updates undone because the loss or the weights went non-finite
         self._reference: float | None = None  # lambda * d(s_0) of the initial model
         self._open: list[list[np.ndarray]] = []
 
@@ -131,7 +135,8 @@ class OnlineTDRP(BaseCallback):
         data = self._packed()
         if method(self.options.method).needs_success and not data.success.any():
             return  # qrl's goal is the successful final states: nothing to measure against yet
-        self._update_encoder(data)
+        if not self._update_encoder(data):
+            return
         if self.goals:
             self.env.set_model(self._reward_model())
         self.updates += 1
@@ -149,7 +154,8 @@ class OnlineTDRP(BaseCallback):
         starts = episode_offsets(sizes)
         return EpisodeStates(np.concatenate(states), starts, sizes, np.arange(len(sizes)), success)
 
-    def _update_encoder(self, data: EpisodeStates) -> None:
+    def _update_encoder(self, data: EpisodeStates) -> bool:
+        """Some epochs of the encoder on `data`; False (and undone) if they went non-finite."""
         if self.trainer is None:
             encoder = copy.deepcopy(self.initial.encoder) if self.initial is not None else None
             step = self.initial.step if self.initial is not None and self.initial.step else self.options.step
@@ -164,9 +170,27 @@ class OnlineTDRP(BaseCallback):
             self.trainer = Trainer(config, data, None, encoder)
         else:
             self.trainer.set_data(data)
+        before = copy.deepcopy((self.trainer.encoder.state_dict(), self.trainer.optimizer.state_dict()))
         for _ in range(self.options.epochs):
             loss = self.trainer.train_epoch()
+        try:
+            if not math.isfinite(loss):
+                raise TrainingError(f"the loss became {loss}")
+            check_finite_weights(self.trainer.encoder, self.options.method, self.options.epochs)
+        except TrainingError as exc:  # the policy's run goes on: the update is undone, the reward kept
+            self.trainer.encoder.load_state_dict(before[0])
+            self.trainer.optimizer.load_state_dict(before[1])
+            self.diverged += 1
+            self.logger.record("tdrp/online_diverged", self.diverged)
+            warnings.warn(
+                f"online encoder update {self.updates + 1} diverged ({str(exc).split(';')[0]}); it is undone and "
+                "the reward model stays as it was",
+                TdrpWarning,
+                stacklevel=2,
+            )
+            return False
         self.logger.record("tdrp/online_encoder_loss", loss)
+        return True
 
     def _reward_model(self) -> RewardModel:
         encoder = copy.deepcopy(self.trainer.encoder).eval()  # PPO's rollouts use a frozen copy
