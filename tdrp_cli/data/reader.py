@@ -187,19 +187,34 @@ def _once(paths: list[Path]) -> list[Path]:
     return list(seen.values())
 
 
-def _summary(reader: SeekingReader) -> Summary | None:
-    """The summary section of a finished file; None for an unfinished or unindexed one."""
+def _summary(path: Path, reader: SeekingReader) -> Summary | None:
+    """The summary section of a finished file; None for an unfinished or unindexed one. Read once
+    per version of the file: a load asks for it three times (metadata, step count, decoding)."""
     try:
-        return reader.get_summary()
-    except (McapError, struct.error, ValueError, OSError):
+        stat = path.stat()
+    except OSError:
         return None
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, stat.st_ino)  # the same file, unchanged
+    if key not in _SUMMARIES:
+        try:
+            found = reader.get_summary()
+        except (McapError, struct.error, ValueError, OSError):
+            found = None
+        if len(_SUMMARIES) >= _SUMMARIES_KEPT:
+            _SUMMARIES.pop(next(iter(_SUMMARIES)))
+        _SUMMARIES[key] = found
+    return _SUMMARIES[key]
+
+
+_SUMMARIES: dict[tuple, Summary | None] = {}  # oldest first; load_dataset starts it empty
+_SUMMARIES_KEPT = 256
 
 
 def step_count(path: Path) -> int | None:
     """Steps in a finished shard, from its statistics record, without reading the data."""
     try:
         with open(path, "rb") as stream:
-            summary = _summary(SeekingReader(stream))
+            summary = _summary(path, SeekingReader(stream))
     except (OSError, McapError):
         return None
     if summary is None or summary.statistics is None:
@@ -269,7 +284,7 @@ class ShardDecoder:
         try:
             with open(self.path, "rb") as stream:
                 reader = SeekingReader(stream)  # checks the magic
-                summary = _summary(reader)
+                summary = _summary(self.path, reader)
                 if summary is not None and summary.chunk_indexes:
                     yield from self._indexed(stream, reader, summary)
                 else:
@@ -654,6 +669,7 @@ def load_dataset(paths: Sequence[str | Path] | str | Path, nonfinite: str = "err
     (`nonfinite="error"`), are left out with a warning that counts them (`"drop"`), or are kept
     (`"keep"`, for a caller that checks them itself)."""
     _check_nonfinite_mode(nonfinite)
+    _SUMMARIES.clear()  # each load reads each summary once (not once per process: its figures stay honest)
     if isinstance(paths, (str, Path)):
         paths = [paths]
     shards = [path for path, _ in shard_metas(resolve_paths(paths))]
