@@ -36,7 +36,7 @@ demo: $(STAMP)
 	$(BIN)/tdrp curves $(DEMO)/raw-ppo $(DEMO)/tdrp-ppo --title 'maze:medium, sparse reward' -o $(DEMO)/success.png
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q -n 2 --dist loadfile
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q

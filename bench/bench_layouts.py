@@ -175,7 +175,9 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
     cached = run.path / "bench-endings.json"
     if not cached.exists():
         policy = run.best_policy if run.best_policy.exists() else run.policy
-        cached.write_text(json.dumps(endings(env, policy, scale.evaluations)) + "\n")
+        # a run whose policy went NaN before any best.zip has no policy to evaluate: no success
+        ends = endings(env, policy, scale.evaluations) if policy.exists() else []
+        cached.write_text(json.dumps(ends) + "\n")
     ends = json.loads(cached.read_text())
     curve = run.read_curve()
     best, _ = peak(curve)
@@ -185,7 +187,8 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         "seed": ppo_seed,
         "final": float(curve["success_rate"][-1]) if len(curve["success_rate"]) else 0.0,
         "best": best,
-        "evaluated": float(np.mean([e["success"] for e in ends])),
+        "evaluated": float(np.mean([e["success"] for e in ends])) if ends else 0.0,
+        "diverged_at": json.loads(run.summary.read_text()).get("diverged_at"),
         "endings": ends,
         "run": run.path.name,
     }
@@ -227,8 +230,12 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         cells = []
         for arm in ARMS:
             runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
+            nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
             cells.append(
-                " / ".join(_pct([r[k] for r in runs]) for k in ("final", "best", "evaluated")) if runs else "not run"
+                " / ".join(_pct([r[k] for r in runs]) for k in ("final", "best", "evaluated"))
+                + (f" ({', '.join(nan)})" if nan else "")
+                if runs
+                else "not run"
             )
         text.append(
             f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "

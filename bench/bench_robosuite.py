@@ -64,10 +64,14 @@ class Arm:
     algo: str  # ppo | sac
     reward: str  # sparse | model | dense | model-tdrp
     seeds: int | None = None  # None: the task's seeds
+    online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
 
 
 ARMS = (
     Arm("sac-model", "SAC, reward model (qrl)", "sac", "model"),
+    # the offline model's Door policy parks at a false minimum the demos never visit (README): online
+    # updates on the policy's own episodes are the paper's answer, measured right after it
+    Arm("sac-model-online", "SAC, reward model (qrl), updated online", "sac", "model", seeds=1, online=True),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
@@ -139,9 +143,14 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
     return models
 
 
-def run_config(task: str, arm: Arm, seed: int, scale: Scale) -> dict:
+def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None = None) -> dict:
     learner = scale.sac if arm.algo == "sac" else scale.ppo
+    online = {}
+    if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
+        demos = collected(root, f"{task}-expert", env_of(task, scale), "expert", scale.demos, seed=0)
+        online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos)]}}
     return {
+        **online,
         "env": env_of(task, scale, dense=arm.reward == "dense"),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",
@@ -169,7 +178,7 @@ def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> No
                         root,
                         _prefix(task, arm, seed),
                         arm_reward(models, arm),
-                        **run_config(task, arm, seed, scale),
+                        **run_config(task, arm, seed, scale, root),
                     )
                     print(
                         f"{task} {arm.key} seed {seed}: {run.path.name} ({time.perf_counter() - started:.0f} s)",
@@ -194,7 +203,8 @@ def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
 
 def _finished(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
     """The run `runs_part` makes of this arm and seed, if it has finished (nothing is trained)."""
-    run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **run_config(task, arm, seed, scale))
+    config = run_config(task, arm, seed, scale, root)
+    run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **config)
     return run if run.is_finished() else None
 
 

@@ -222,7 +222,18 @@ def test_train_writes_a_complete_run_directory(models, tmp_path):
     assert PPO.load(files.policy).num_timesteps == 1024  # plain SB3 loads it
     evaluation = run_tdrp("evaluate", ENV, files.policy, "--episodes", "2", "--json")
     assert evaluation.code == 0, evaluation.stderr
-    assert set(evaluation.json()) == {"episodes", "success_rate", "mean_return", "mean_length"}
+    distances = {"start_distance", "final_distance", "least_distance", "failed_end_fraction"}
+    assert set(evaluation.json()) == {"episodes", "success_rate", "mean_return", "mean_length"} | distances
+    assert all(evaluation.json()[k] is None for k in distances)  # no reward model, no distances
+    judged = run_tdrp(
+        "evaluate", ENV, files.policy, "--episodes", "2", "--reward-model", models / "reward.pt", "--json"
+    )
+    assert judged.code == 0, judged.stderr
+    where = judged.json()
+    assert 0 <= where["least_distance"] <= min(where["start_distance"], where["final_distance"])
+    assert where["failed_end_fraction"] is None or where["failed_end_fraction"] >= 0
+    other = run_tdrp("evaluate", "maze:umaze", files.policy, "--reward-model", models / "reward.pt")
+    assert other.code == 2 and "reward.pt: the reward model takes 10-d observations" in other.error_line()
     again = run_tdrp("train", ENV, "-o", run, "--timesteps", "1024")
     assert again.code == 2 and "already holds files" in again.error_line()
 
@@ -473,3 +484,13 @@ def test_a_diverging_online_update_is_undone_and_the_reward_kept(tiny_dataset):
     assert all(torch.equal(before[k], after[k]) for k in before) and callback.diverged == 1
     callback.trainer.optimizer.param_groups[0]["lr"] = 1e-3
     assert callback._update_encoder(data) is True  # the next update, at a sane rate, goes on from the good weights
+
+
+def test_a_policy_gone_nan_is_one_line_and_keeps_the_run(tmp_path):
+    run = tmp_path / "run"
+    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "4096", *TINY_PPO, "--lr", "1e10")
+    assert result.code == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.error_line().startswith(f"tdrp: error: {run}: the policy's weights became non-finite")
+    summary = json.loads(RunDir(run).summary.read_text())
+    assert summary["diverged_at"] == summary["timesteps"] < 4096 and not summary["interrupted"]
+    assert not RunDir(run).policy.exists() and RunDir(run).curve.exists()

@@ -15,6 +15,10 @@ def evaluate_command(
     policy: Annotated[Path, typer.Argument(help="A stable-baselines3 zip (PPO or SAC).", show_default=False)],
     episodes: Annotated[int, typer.Option(help="Episodes to roll out.")] = 20,
     seed: Annotated[int, typer.Option(help="Episode i is seeded from (seed, i).")] = 10_000,
+    reward_model: Annotated[
+        Path | None,
+        typer.Option(help="Also say where the episodes end in this reward model's distance (where a policy stalls)."),
+    ] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Roll out a policy deterministically; report success rate, mean raw return and length."""
@@ -23,7 +27,7 @@ def evaluate_command(
     bar, task, on_start = deferred_progress("evaluate", episodes)
 
     try:
-        result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task), on_start)
+        result = evaluate_policy(env, policy, episodes, seed, lambda _: bar.advance(task), on_start, reward_model)
     finally:
         bar.stop()
     if json_out:
@@ -32,4 +36,15 @@ def evaluate_command(
         typer.echo(
             f"{result.episodes} episodes: success {result.success_rate:.1%}, mean return "
             f"{result.mean_return:.3f}, mean length {result.mean_length:.1f}"
+            + (
+                f"; distance to the goal set: start {result.start_distance:.3f}, end {result.final_distance:.3f}, "
+                f"least {result.least_distance:.3f}"
+                if result.start_distance is not None
+                else ""
+            )
+            + (
+                f"; failed episodes end at {result.failed_end_fraction:.0%} of their start distance"
+                if result.failed_end_fraction is not None
+                else ""
+            )
         )

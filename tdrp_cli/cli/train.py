@@ -138,6 +138,7 @@ def _train(
     try:
         with drop_hint():
             summary = train(config, on_progress, on_start)
+            _check_diverged(summary)
     finally:
         bar.stop()
     _report(summary, json_out)
@@ -147,6 +148,18 @@ def _given(ctx: typer.Context, name: str) -> bool:
     """Whether the command line gave this option (not its default)."""
     source = ctx.get_parameter_source(name)
     return source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP")
+
+
+def _check_diverged(summary) -> None:
+    """A run whose policy went NaN is a failure: one line (the progress bar goes with it)."""
+    if summary.diverged_at is not None:
+        from tdrp_cli.errors import TrainingError
+
+        kept = f"; best.zip keeps its best policy ({summary.best_success_rate:.0%})" if summary.best_policy else ""
+        raise TrainingError(
+            f"{summary.run_dir}: the policy's weights became non-finite (NaN or inf) at {summary.diverged_at} env "
+            f"steps; curve.csv and summary.json keep the run up to there{kept}"
+        )
 
 
 def _report(summary, json_out: bool) -> None:

@@ -38,6 +38,15 @@ def shaped_rewards(
     return rewards - lam * (gamma * distance_after - distance_before)
 
 
+def check_fits(reward, obs_dim: int, env_spec: str, where: object) -> None:
+    """The reward takes the env's observations: the same width (`where` names the reward's file)."""
+    if reward.obs_dim != obs_dim:
+        raise OptionError(
+            f"{where}: the reward model takes {reward.obs_dim}-d observations (made on "
+            f"{reward.env_spec}), {env_spec} gives {obs_dim}-d ones"
+        )
+
+
 @runtime_checkable
 class Reward(Protocol):
     """A batched shaped reward: distances of states, then the formula on raw rewards."""

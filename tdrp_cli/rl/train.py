@@ -24,7 +24,7 @@ from tdrp_cli.artifacts import check_parent
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError, PolicyError
 from tdrp_cli.interrupt import StopFlag, ignore_stop_signals
-from tdrp_cli.reward.interface import Reward, check_discount
+from tdrp_cli.reward.interface import Reward, check_discount, check_fits
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.rl.callbacks import (
     BestPolicy,
@@ -55,6 +55,7 @@ class TrainSummary:
     best_at: int | None = None
     stopped_by: str | None = None  # the signal that interrupted the run (SIGINT, SIGTERM)
     checkpoint: Path | None = None  # what an interrupted run kept: its checkpoint at `timesteps`
+    diverged_at: int | None = None  # env steps at which the policy's weights became NaN or inf
 
 
 def versions() -> dict[str, str]:
@@ -100,11 +101,7 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     probe.close()
     where = config.reward_model or "the reward"
     if reward is not None:
-        if reward.obs_dim != obs_dim:
-            raise OptionError(
-                f"{where}: the reward model takes {reward.obs_dim}-d observations (made on "
-                f"{reward.env_spec}), {config.env} gives {obs_dim}-d ones"
-            )
+        check_fits(reward, obs_dim, config.env, where)
         check_discount(reward, config.learner.gamma, str(where))
     logged = None
     if config.online:
@@ -257,13 +254,14 @@ def _build(
     return _Session(run, env, model, stats, keeper, callbacks), max(config.timesteps - done_steps, 0)
 
 
-def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[StopFlag, Path | None, float]:
+def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[StopFlag, Path | None, bool, float]:
     """The learner for `remaining` steps. SIGINT or SIGTERM ends it at the next env step and a
-    checkpoint is written, with a second signal held off until it is complete. (the flag, the
-    checkpoint of an interrupted run, seconds)"""
+    checkpoint is written, with a second signal held off until it is complete. A policy whose
+    weights become non-finite ends it too (SB3 then fails on a NaN distribution). (the flag, the
+    checkpoint of an interrupted run, whether it diverged, seconds)"""
     from stable_baselines3.common.callbacks import CallbackList
 
-    model, started, stop, checkpoint = session.model, time.perf_counter(), StopFlag(), None
+    model, started, stop, checkpoint, diverged = session.model, time.perf_counter(), StopFlag(), None, False
     with stop.held():
         try:
             model.learn(
@@ -274,15 +272,21 @@ def _learn(config: TrainConfig, session: _Session, remaining: int) -> tuple[Stop
             )
             if stop.stopped:
                 checkpoint = save_checkpoint(model, session.run)
+        except ValueError:
+            if all(bool(p.isfinite().all()) for p in model.policy.parameters()):
+                raise
+            diverged = True
         finally:
             session.env.close()
-    return stop, checkpoint, time.perf_counter() - started
+    return stop, checkpoint, diverged, time.perf_counter() - started
 
 
-def _summarise(session: _Session, stop: StopFlag, checkpoint: Path | None, seconds: float) -> TrainSummary:
-    """The final policy (unless interrupted) and summary.json."""
+def _summarise(
+    session: _Session, stop: StopFlag, checkpoint: Path | None, diverged: bool, seconds: float
+) -> TrainSummary:
+    """The final policy (unless interrupted or diverged) and summary.json."""
     run, model, interrupted = session.run, session.model, stop.stopped
-    if not interrupted:
+    if not interrupted and not diverged:
         save_atomically(model, run.policy)
     summary = session.stats.summary()
     best = session.keeper.best
@@ -301,6 +305,7 @@ def _summarise(session: _Session, stop: StopFlag, checkpoint: Path | None, secon
         best["timesteps"],
         stop.signal_name,
         checkpoint,
+        int(model.num_timesteps) if diverged else None,
     )
     paths = {key: str(value) for key, value in result.__dict__.items() if isinstance(value, Path)}
     run.write_json(run.summary, {**result.__dict__, **paths})
@@ -314,7 +319,8 @@ def train(
     reward: Reward | None = None,
 ) -> TrainSummary:
     """Run the learner as `config` says; SIGINT or SIGTERM saves a checkpoint and returns
-    (interrupted=True, stopped_by the signal's name).
+    (interrupted=True, stopped_by the signal's name); a policy gone NaN returns diverged_at (its
+    curve, episode log and best.zip are kept; there is no final policy).
 
     `reward` passes a `Reward` object instead of `config.reward_model` (benchmarks use it for
     distances that are not encoders, such as a maze's true shortest path).
@@ -323,5 +329,5 @@ def train(
     session, remaining = _build(config, inputs, on_progress)
     if on_start is not None:
         on_start()
-    stop, checkpoint, seconds = _learn(config, session, remaining)
-    return _summarise(session, stop, checkpoint, seconds)
+    stop, checkpoint, diverged, seconds = _learn(config, session, remaining)
+    return _summarise(session, stop, checkpoint, diverged, seconds)
