@@ -13,6 +13,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "datasets" / "maze-medium-expert.mcap"
+ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
+# learners small enough for a test to train in seconds
+TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "2", "--net-arch", "32,32"]
+TINY_SAC = ["--algo", "sac", "--learning-starts", "100", "--batch-size", "32", "--buffer-size", "5000"]
+TINY_SAC += ["--net-arch", "32,32"]
 
 
 @dataclass

@@ -12,7 +12,7 @@ import types
 import numpy as np
 import pytest
 import torch
-from conftest import run_tdrp, tdrp_command
+from conftest import ENV, TINY_PPO, run_tdrp, tdrp_command
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -22,9 +22,6 @@ from tdrp_cli.errors import OptionError
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.wrapper import ShapedReward
 from tdrp_cli.rl.run_dir import RunDir
-
-ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
-TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "2", "--net-arch", "32,32"]
 
 
 @pytest.fixture(scope="module")

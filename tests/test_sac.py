@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_tdrp
+from conftest import ENV, TINY_SAC, run_tdrp
 from gymnasium import spaces
 from stable_baselines3 import SAC
 
@@ -14,20 +14,6 @@ from tdrp_cli.errors import ModelFileError
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.rl.replay import ShapedReplayBuffer, load_buffer, save_buffer
 from tdrp_cli.rl.run_dir import RunDir
-
-ENV = "maze:umaze?distractors=2"  # the tiny dataset's env (tests/conftest.py)
-TINY_SAC = [
-    "--algo",
-    "sac",
-    "--learning-starts",
-    "100",
-    "--batch-size",
-    "32",
-    "--buffer-size",
-    "5000",
-    "--net-arch",
-    "32,32",
-]
 
 
 @pytest.fixture(scope="module")

@@ -10,26 +10,12 @@ import subprocess
 import time
 
 import pytest
-from conftest import run_tdrp, tdrp_command
+from conftest import ENV, TINY_PPO, TINY_SAC, run_tdrp, tdrp_command
 from stable_baselines3 import PPO, SAC
 
 from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.rl.run_dir import RunDir
 
-ENV = "maze:umaze?distractors=2"
-TINY_PPO = ["--num-envs", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "2", "--net-arch", "32,32"]
-TINY_SAC = [
-    "--algo",
-    "sac",
-    "--learning-starts",
-    "100",
-    "--batch-size",
-    "32",
-    "--buffer-size",
-    "5000",
-    "--net-arch",
-    "32,32",
-]
 FOREVER = ["--timesteps", "10000000", "--checkpoint-every", "10000000"]  # only a signal writes a checkpoint
 
 
