@@ -172,3 +172,17 @@ def test_unwritable_output_is_one_line(tmp_path):
     blocker.write_text("not a directory")
     result = run_tdrp("collect", "maze:umaze", "--episodes", "1", "-o", blocker / "x.mcap")
     assert result.code == 2 and "file: not a directory" in result.error_line()
+
+
+def test_a_dataset_without_episodes_is_refused_by_name(tmp_path):
+    """A shard closed before its first episode: `info` shows it, the commands that learn from data
+    say it holds none (not a rank error from deep inside a fit)."""
+    from tdrp_cli.data.writer import TrajectoryWriter
+
+    empty = tmp_path / "empty.mcap"
+    TrajectoryWriter(empty, DatasetMeta.from_record(good_meta())).close()
+    assert run_tdrp("info", empty).code == 0
+    result = run_tdrp("fit-encoder", empty, "-o", tmp_path / "e.pt")
+    assert result.code == 2, result.stderr
+    assert result.error_line() == f"tdrp: error: {empty}: holds no complete episode (`tdrp info` shows what it holds)"
+    assert not (tmp_path / "e.pt").exists()

@@ -708,6 +708,9 @@ def load_dataset(paths: Sequence[str | Path] | str | Path, nonfinite: str = "err
         shards=tuple(shards),
         metas=tuple(metas),
     )
+    if data.num_episodes == 0:  # every command that loads data learns or measures something from it
+        names = ", ".join(str(p) for p in shards)
+        raise DatasetError(f"{names}: holds no complete episode (`tdrp info` shows what it holds)")
     if nonfinite == "keep":
         return data
     bad = nonfinite_episodes(data)
