@@ -4,7 +4,8 @@ and potential forms; the stitched shortest-path encoder (`--method qrl`), also f
 action episodes added (`qrl-mixed`), and either trained online beside PPO (`-online`: `train
 --online --online-method qrl` on the same logged data and the policy's own episodes); and a
 reference arm shaped with the maze's true shortest-path distance; and SAC (SB3's defaults) with the
-raw reward, the qrl reward and the true distance (`sac-*`). Encoders are fitted on the shipped
+raw reward, the qrl reward and the true distance (`sac-*`), and PPO with bounded actions (`train
+--squash`) on the same three rewards (`*-squash`). Encoders are fitted on the shipped
 random-start expert data of that maze (with `--distractors N`: the same protocol collected on
 `maze:<maze>?distractors=N`, as bench.bench_distance does). Prints success at 50k/100k/300k steps, the
 best success of the run (what `train` keeps as its best policy) and the steps to first reach 80%, writes a
@@ -46,6 +47,7 @@ class Arm:
     online: dict = field(default_factory=dict)  # train --online options (empty: offline reward)
     key: str = ""  # its name in ARMS: the readable prefix of its runs' cache names
     algo: str = "ppo"  # the learner: ppo (the maze preset) or sac (SB3's defaults)
+    squash: bool = False  # PPO with bounded actions (train --squash)
 
 
 def identity_encoder(data) -> Encoder:
@@ -69,6 +71,9 @@ ARMS = (
     "sac-raw",
     "sac-qrl",
     "sac-true",
+    "raw-squash",
+    "qrl-squash",
+    "true-squash",
 )
 
 
@@ -141,13 +146,23 @@ def arms(maze: str, step: int, chosen: list[str], distractors: int = 0) -> list[
         "sac-raw": lambda: Arm("SAC, raw", None, algo="sac"),
         "sac-qrl": lambda: Arm(f"SAC, QRL step {step}", reward_model(encoder("qrl"), data, "paper", env), algo="sac"),
         "sac-true": lambda: Arm("SAC, true shortest path", true_distance(layout, data.obs.shape[1], env), algo="sac"),
+        # PPO with bounded actions: does the seed PPO loses come back once its actions cannot saturate?
+        "raw-squash": lambda: Arm("raw PPO, squashed", None, squash=True),
+        "qrl-squash": lambda: Arm(
+            f"QRL step {step}, squashed PPO", reward_model(encoder("qrl"), data, "paper", env), squash=True
+        ),
+        "true-squash": lambda: Arm(
+            "true shortest path, squashed PPO", true_distance(layout, data.obs.shape[1], env), squash=True
+        ),
     }
     return [replace(makers[name](), key=name) for name in chosen]
 
 
 def run(arm: Arm, env: str, seed: int, steps: int, maze_tag: str) -> tuple[dict, float]:
     """One run, cached by its configuration and reward: its learning curve and wall time."""
-    learner, preset = (MAZE, "maze") if arm.algo == "ppo" else (SAC_DEFAULT, "sb3")
+    learner, preset = (
+        (MAZE.with_overrides(squash=arm.squash or None), "maze") if arm.algo == "ppo" else (SAC_DEFAULT, "sb3")
+    )
     run_dir = trained(
         cache_root(), f"{maze_tag}-{arm.key}-seed{seed}", arm.reward, env=env, learner=learner, preset=preset,
         timesteps=steps, seed=seed, checkpoint_every=steps, online=bool(arm.online), online_options=arm.online,
