@@ -4,8 +4,9 @@ being written, exit 128 + the signal's number (130 for SIGINT, 143 for SIGTERM).
 Long loops (collect's episodes, train's env steps) hold a `StopFlag` while they run: a signal only
 sets it, the loop stops between two steps, and whatever is saved after that (the episode file's
 footer, train's checkpoint) is written with the flag still held, so a second Ctrl-C cannot cut the
-save in half. Elsewhere SIGTERM raises `Terminated`, a KeyboardInterrupt, so the same clean-up runs
-as for Ctrl-C (temporary files removed, no half output).
+save in half. Elsewhere SIGINT raises KeyboardInterrupt and SIGTERM its twin `Terminated`, once, so
+the same clean-up runs for both (temporary files removed, no half output) and a second signal
+cannot interrupt it.
 """
 
 from __future__ import annotations
@@ -31,15 +32,24 @@ def exit_code(default: int = signal.SIGINT) -> int:
     return 128 + (_received[0] if _received else default)
 
 
-def _raise_terminated(signum, frame) -> None:
+def _counted(signum, frame) -> None:
+    """After the first stop: later ones are noted, not obeyed, so the clean-up runs to its end."""
     received(signum)
-    raise Terminated()
 
 
-def raise_on_sigterm() -> None:
-    """SIGTERM behaves like Ctrl-C outside the loops that hold a StopFlag (the command line's
-    entry point installs it)."""
-    signal.signal(signal.SIGTERM, _raise_terminated)
+def _raise_once(signum, frame) -> None:
+    received(signum)
+    for stop in STOP_SIGNALS:
+        signal.signal(stop, _counted)
+    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+def raise_on_stop() -> None:
+    """Outside the loops that hold a StopFlag, SIGINT raises KeyboardInterrupt and SIGTERM its twin
+    `Terminated`, once: a second signal cannot cut the clean-up short (the command line's entry
+    point installs this)."""
+    for stop in STOP_SIGNALS:
+        signal.signal(stop, _raise_once)
 
 
 def ignore_stop_signals() -> None:
@@ -75,14 +85,15 @@ class StopFlag:
 
     @contextlib.contextmanager
     def held(self) -> Iterator[StopFlag]:
-        """The flag handles both stop signals inside the block; the previous handlers after it."""
+        """The flag handles both stop signals inside the block; the previous handlers after it,
+        unless a stop came: then the work is ending, and later signals stay noted, not obeyed."""
         previous = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
         self.install()
         try:
             yield self
         finally:
             for signum, handler in previous.items():
-                signal.signal(signum, handler)
+                signal.signal(signum, self if self.stopped else handler)
 
     @property
     def signal_name(self) -> str | None:

@@ -125,18 +125,33 @@ def test_reader_and_recover_survive_random_damage(recording, tmp_path, flips, ke
         assert all(episodes.get(n) == digest for n, digest in found.items())
 
 
+@pytest.fixture(scope="module")
+def models(recording, tmp_path_factory):
+    """A small encoder and goal set of the recording, made by the real commands."""
+    original, _ = recording
+    out = tmp_path_factory.mktemp("fault-models")
+    fit = ["fit-encoder", original, "-o", out / "enc.pt", "--method", "tdrp", "--epochs", "1", "--hidden", "16"]
+    assert run_tdrp(*fit).code == 0
+    assert run_tdrp("goals", out / "enc.pt", original, "-o", out / "goals.pt").code == 0
+    return out
+
+
 WRITERS = {
-    "fit-encoder": lambda data, out, tmp: ["fit-encoder", data, "-o", out, "--epochs", "1", "--hidden", "16"],
-    "collect": lambda data, out, tmp: ["collect", "maze:umaze", "--episodes", "3", "-o", out],
-    "recover": lambda data, out, tmp: ["recover", data, "-o", out],
+    "fit-encoder": lambda data, models, out: ["fit-encoder", data, "-o", out, "--epochs", "1", "--hidden", "16"],
+    "goals": lambda data, models, out: ["goals", models / "enc.pt", data, "-o", out],
+    "shape": lambda data, models, out: ["shape", models / "enc.pt", models / "goals.pt", "-o", out],
+    "collect": lambda data, models, out: ["collect", "maze:umaze", "--episodes", "3", "-o", out],
+    "recover": lambda data, models, out: ["recover", data, "-o", out],
 }
-
-
 # (command, file size limit): each below the command's output size; collect's above the env's own
 # temporary model file (PointMaze writes one), so the limit hits the recording
 FAILING_WRITES = [
     ("fit-encoder", 1),
     ("fit-encoder", 2048),
+    ("goals", 1),
+    ("goals", 1024),
+    ("shape", 1),
+    ("shape", 2048),
     ("recover", 1),
     ("recover", 4096),
     ("recover", 20_000),
@@ -145,23 +160,28 @@ FAILING_WRITES = [
 ]
 
 
-@pytest.mark.parametrize(("command", "limit"), FAILING_WRITES)
-def test_a_write_failing_part_way_leaves_everything_as_it_was(recording, tmp_path, command, limit):
-    """A file size limit (RLIMIT_FSIZE) makes the writer fail at `limit` bytes: exit 2 naming the
-    file, the previous output intact, the input intact, no temporary file (collect: an `.active`
-    file only if it holds finished episodes, and the error says how to recover them)."""
-    original, _ = recording
-    data = tmp_path / "in.mcap"
-    data.write_bytes(original.read_bytes())
-    out = tmp_path / "out.file"
-    out.write_bytes(b"the previous output")
-    args = [*WRITERS[command](data, out, tmp_path), "--force"]
+def limited(limit: int, *args) -> subprocess.CompletedProcess:
+    """`tdrp ARGS` with files limited to `limit` bytes (RLIMIT_FSIZE; SIGXFSZ ignored, so a write
+    past it fails with EFBIG as on a full disk)."""
     code = (
         "import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
         f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, resource.RLIM_INFINITY)); "
         "from tdrp_cli.cli.app import main; sys.argv = ['tdrp', *sys.argv[1:]]; main()"
     )
-    proc = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(("command", "limit"), FAILING_WRITES)
+def test_a_write_failing_part_way_leaves_everything_as_it_was(recording, models, tmp_path, command, limit):
+    """A file size limit makes the writer fail at `limit` bytes: exit 2 naming the file, the
+    previous output intact, the input intact, no temporary file (collect: an `.active` file only
+    if it holds finished episodes, and the error says how to recover them)."""
+    original, _ = recording
+    data = tmp_path / "in.mcap"
+    data.write_bytes(original.read_bytes())
+    out = tmp_path / "out.file"
+    out.write_bytes(b"the previous output")
+    proc = limited(limit, *WRITERS[command](data, models, out), "--force")
     assert proc.returncode == 2, proc.stderr
     line = proc.stderr.strip().splitlines()[-1]
     assert line.startswith("tdrp: error: ") and "out.file" in line and "cannot write it" in line, proc.stderr
@@ -174,6 +194,15 @@ def test_a_write_failing_part_way_leaves_everything_as_it_was(recording, tmp_pat
         assert load_dataset(tmp_path / "saved.mcap").num_episodes >= 1
     else:
         assert left == ["in.mcap", "out.file"]
+
+
+def test_train_whose_write_fails_says_which_file_and_leaves_no_temporary(tmp_path):
+    run = tmp_path / "run"
+    proc = limited(20_000, "train", "maze:umaze", "-o", run, "--timesteps", "512", "--num-envs", "2", "--n-steps", "64")
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"tdrp: error: {run}/") and "cannot write it" in line, proc.stderr
+    assert "Traceback" not in proc.stderr and not [p for p in run.rglob("*") if ".tmp" in p.name]
 
 
 def test_a_directory_as_output_is_refused_before_any_work(recording, tmp_path):

@@ -103,24 +103,32 @@ def test_sac_sigterm_keeps_its_replay_buffer(tmp_path):
     assert leftovers(run) == []
 
 
-def test_collect_sigterm_finishes_the_file(tmp_path):
+@pytest.mark.parametrize(
+    "signals", [(signal.SIGTERM,), (signal.SIGINT, signal.SIGINT)], ids=["sigterm", "sigint-twice"]
+)
+def test_collect_stopped_finishes_the_file(tmp_path, signals):
     out = tmp_path / "s.mcap"
     proc = start("collect", "maze:large?start=random", "--policy", "expert", "--episodes", "100000", "-o", out)
     active = out.with_name("s.mcap.active")
     wait_until(lambda: active.exists() and active.stat().st_size > 50_000, proc)
-    proc.send_signal(signal.SIGTERM)
+    for signum in signals:
+        proc.send_signal(signum)  # twice: in quick succession, as a user's double Ctrl-C
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 143, stderr
+    assert proc.returncode == 128 + signals[0], stderr
     assert stdout.startswith("interrupted: recorded") and not active.exists()
     assert load_dataset(out).num_episodes >= 1
 
 
-def test_fit_encoder_sigterm_writes_nothing(tmp_path, tiny_dataset):
+@pytest.mark.parametrize(
+    "signals", [(signal.SIGTERM,), (signal.SIGINT, signal.SIGINT)], ids=["sigterm", "sigint-twice"]
+)
+def test_fit_encoder_stopped_writes_nothing(tmp_path, tiny_dataset, signals):
     out = tmp_path / "enc.pt"
     proc = start("fit-encoder", tiny_dataset, "-o", out, "--epochs", "100000", "--method", "tdrp")
     time.sleep(3)  # the fit is running: its imports and the data load take about two seconds
-    proc.send_signal(signal.SIGTERM)
+    for signum in signals:
+        proc.send_signal(signum)
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 143, stderr
+    assert proc.returncode == 128 + signals[0], stderr
     assert stderr.strip().splitlines()[-1] == "tdrp: error: interrupted" and "Traceback" not in stderr
     assert list(tmp_path.iterdir()) == []

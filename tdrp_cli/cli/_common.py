@@ -18,7 +18,7 @@ from typer.core import TyperGroup
 
 from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
 from tdrp_cli.errors import NonFiniteDataError, OptionError, TdrpError, TdrpWarning
-from tdrp_cli.interrupt import exit_code, raise_on_sigterm
+from tdrp_cli.interrupt import exit_code, raise_on_stop
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -83,7 +83,7 @@ class TdrpGroup(TyperGroup):
     """
 
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
-        raise_on_sigterm()
+        raise_on_stop()
         with warnings.catch_warnings():
             warnings.simplefilter("always", TdrpWarning)  # each one, not once per line of code
             warnings.showwarning = _show_warning
