@@ -59,8 +59,16 @@ REWARDS = ("raw", "qrl", "true")
 # (`train --squash`). The plain preset's Gaussian mean drifts past the action bounds and its policies
 # end pinned to walls (measured on these layouts, README); the squashed arms measure that remedy.
 SQUASHED = "-squash"
-ARMS = (*REWARDS, *(r + SQUASHED for r in REWARDS))
-_REWARD_LABELS = {"raw": "raw PPO", "qrl": "default reward model (qrl)", "true": "true shortest path"}
+# and the qrl reward updated online on the layout's data and the policy's episodes (`train --online
+# --online-method qrl`): the paper's answer to a false minimum the policy finds, squashed only
+ONLINE = "qrl-online"
+ARMS = (*REWARDS, *(r + SQUASHED for r in REWARDS), ONLINE + SQUASHED)
+_REWARD_LABELS = {
+    "raw": "raw PPO",
+    "qrl": "default reward model (qrl)",
+    "true": "true shortest path",
+    ONLINE: "qrl, updated online",
+}
 ARM_LABELS = {
     arm: _REWARD_LABELS[arm.removesuffix(SQUASHED)] + (", squashed" if arm.endswith(SQUASHED) else "") for arm in ARMS
 }
@@ -102,12 +110,16 @@ def layout_of(seed: int, scale: Scale) -> MazeLayout:
     return MazeLayout.from_spec(parse_env_spec(env_of(seed, scale)))
 
 
+def training_data(root: Path, seed: int, scale: Scale) -> Path:
+    """A layout's training data: random-start expert episodes (recorded once, bench.lib.cache)."""
+    env = env_of(seed, scale, "random")
+    return collected(root, f"layout{seed}-expert", env, "expert", scale.expert_episodes, seed=0)
+
+
 def layout_data(root: Path, seed: int, scale: Scale):
     """(training data, held-out data) of a layout: random-start expert episodes."""
-    env = env_of(seed, scale, "random")
-    train = collected(root, f"layout{seed}-expert", env, "expert", scale.expert_episodes, seed=0)
-    held = collected(root, f"layout{seed}-held", env, "expert", scale.held_out, seed=1000)
-    return load_dataset(train), load_dataset(held)
+    held = collected(root, f"layout{seed}-held", env_of(seed, scale, "random"), "expert", scale.held_out, seed=1000)
+    return load_dataset(training_data(root, seed, scale)), load_dataset(held)
 
 
 METHODS = ("qrl", "tdrp")  # the default encoder and the paper's loss
@@ -135,8 +147,18 @@ def distance_row(root: Path, seed: int, scale: Scale) -> dict:
     return row
 
 
+def arm_online(root: Path, seed: int, arm: str, scale: Scale) -> dict:
+    """`train`'s online options of an arm: qrl updates on the layout's data beside the policy's."""
+    if not arm.startswith(ONLINE):
+        return {}
+    data = collected(
+        root, f"layout{seed}-expert", env_of(seed, scale, "random"), "expert", scale.expert_episodes, seed=0
+    )
+    return {"online": True, "online_options": {"method": "qrl", "data": [str(data)]}}
+
+
 def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
-    arm = arm.removesuffix(SQUASHED)
+    arm = arm.removesuffix(SQUASHED).replace(ONLINE, "qrl")
     if arm == "raw":
         return None
     data, _ = layout_data(root, seed, scale)
@@ -167,6 +189,7 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         arm_reward(root, seed, arm, scale),
         env=env,
         learner=arm_learner(arm, scale),
+        **arm_online(root, seed, arm, scale),
         preset="maze",
         timesteps=scale.steps,
         seed=ppo_seed,
@@ -332,6 +355,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "raw-squash": ("o", "silver"),
         "qrl-squash": ("s", "magenta"),
         "true-squash": ("^", "orange"),
+        ONLINE + SQUASHED: ("D", "lime"),
     }
     for ax, d in zip(axes.flat, distances, strict=False):
         seed = d["layout"]
