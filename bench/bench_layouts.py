@@ -308,11 +308,13 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
             continue
         weak = ok & (raw < 0.5)
         beats = int((qrl[weak] > raw[weak]).sum())
-        half = int((qrl[ok] >= 0.5 * true[ok]).sum())
+        solvable = ok & (true > 0)  # where the ceiling itself gets somewhere
+        half = int((qrl[solvable] >= 0.5 * true[solvable]).sum())
         which = "squashed PPO" if family else "PPO as the maze preset has it"
         text += [
             f"- {which}: where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on "
-            f"{beats}; it reaches half of the true-distance arm or more on {half} of {int(ok.sum())} layouts",
+            f"{beats}; of the {int(solvable.sum())} layouts where the true distance succeeds at all, it reaches "
+            f"half of that arm's success or more on {half}",
         ]
     for reward in REWARDS:
         plain, squashed = outcome[reward], outcome[reward + SQUASHED]
@@ -333,6 +335,9 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
             "evaluated success:",
             "",
         ]
+        if np.ptp(outcome[arm][ok]) == 0:
+            text.append(f"- undefined: the arm's success is {outcome[arm][ok][0]:.0%} on every layout run")
+            continue
         for key in ("qrl_descent", "qrl_goal_set_descent", "qrl_spearman_goal"):
             figure_values = np.array([d[key] for d in distances])[ok]
             text.append(f"- {key}: {spearman(figure_values, outcome[arm][ok]):.2f}")
