@@ -55,27 +55,45 @@ BENCH = Path(__file__).resolve().parent
 # 11; the hand-made mazes are not generated). Never to be changed for a better figure.
 LAYOUT_SEEDS = tuple(range(9001, 9011))
 REWARDS = ("raw", "qrl", "true")
-# An arm is a reward, with PPO as the maze preset has it, or `-squash`: with bounded actions
+# An arm is a reward with a learner family: PPO as the maze preset has it, or `-squash`: with bounded actions
 # (`train --squash`). The plain preset's Gaussian mean drifts past the action bounds and its policies
 # end pinned to walls (measured on these layouts, README); the squashed arms measure that remedy.
 SQUASHED = "-squash"
+# squashed, and with a narrower initial Gaussian (log-std -1, std 0.37): squashed with SB3's std 1
+# the qrl arms found little and went NaN; narrowed, a one-off qrl run on 9001 reached 100%
+NARROW = "-squash-narrow"
+FAMILIES = ("", SQUASHED, NARROW)
 # and the qrl reward updated online on the layout's data and the policy's episodes (`train --online
 # --online-method qrl`): the paper's answer to a false minimum the policy finds, squashed only
 ONLINE = "qrl-online"
-ARMS = (*REWARDS, *(r + SQUASHED for r in REWARDS), ONLINE + SQUASHED)
+ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + SQUASHED)
 _REWARD_LABELS = {
     "raw": "raw PPO",
     "qrl": "default reward model (qrl)",
     "true": "true shortest path",
     ONLINE: "qrl, updated online",
 }
-ARM_LABELS = {
-    arm: _REWARD_LABELS[arm.removesuffix(SQUASHED)] + (", squashed" if arm.endswith(SQUASHED) else "") for arm in ARMS
-}
+FAMILY_LABELS = {"": "", SQUASHED: ", squashed", NARROW: ", squashed, narrow start"}
+
+
+def family_of(arm: str) -> str:
+    return next((f for f in (NARROW, SQUASHED) if arm.endswith(f)), "")
+
+
+def reward_of(arm: str) -> str:
+    """The reward of an arm: raw, qrl, true or qrl-online."""
+    family = family_of(arm)
+    return arm[: -len(family)] if family else arm
+
+
+ARM_LABELS = {arm: _REWARD_LABELS[reward_of(arm)] + FAMILY_LABELS[family_of(arm)] for arm in ARMS}
 
 
 def arm_learner(arm: str, scale: Scale) -> LearnerPreset:
-    return scale.ppo.with_overrides(squash=True) if arm.endswith(SQUASHED) else scale.ppo
+    family = family_of(arm)
+    if family == NARROW:
+        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0)
+    return scale.ppo.with_overrides(squash=True) if family == SQUASHED else scale.ppo
 
 
 @dataclass(frozen=True)
@@ -158,7 +176,7 @@ def arm_online(root: Path, seed: int, arm: str, scale: Scale) -> dict:
 
 
 def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
-    arm = arm.removesuffix(SQUASHED).replace(ONLINE, "qrl")
+    arm = reward_of(arm).replace(ONLINE, "qrl")
     if arm == "raw":
         return None
     data, _ = layout_data(root, seed, scale)
@@ -301,7 +319,7 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
                 f"- {ARM_LABELS[arm]}, best.zip evaluated: median {np.median(done):.0%}, worst {done.min():.0%}, "
                 f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
             )
-    for family in ("", SQUASHED):
+    for family in FAMILIES:
         raw, qrl, true = (outcome[r + family] for r in REWARDS)
         ok = ~np.isnan(qrl) & ~np.isnan(raw) & ~np.isnan(true)
         if not ok.any():
@@ -310,22 +328,26 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
         beats = int((qrl[weak] > raw[weak]).sum())
         solvable = ok & (true > 0)  # where the ceiling itself gets somewhere
         half = int((qrl[solvable] >= 0.5 * true[solvable]).sum())
-        which = "squashed PPO" if family else "PPO as the maze preset has it"
+        which = {"": "PPO as the maze preset has it", SQUASHED: "squashed PPO", NARROW: "squashed PPO, narrow start"}[
+            family
+        ]
         text += [
             f"- {which}: where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on "
             f"{beats}; of the {int(solvable.sum())} layouts where the true distance succeeds at all, it reaches "
             f"half of that arm's success or more on {half}",
         ]
     for reward in REWARDS:
-        plain, squashed = outcome[reward], outcome[reward + SQUASHED]
-        both = ~np.isnan(plain) & ~np.isnan(squashed)
-        if both.any():
-            text.append(
-                f"- {_REWARD_LABELS[reward]}: squashed better on {int((squashed[both] > plain[both]).sum())}, "
-                f"worse on {int((squashed[both] < plain[both]).sum())}, level on "
-                f"{int((squashed[both] == plain[both]).sum())} of {int(both.sum())} layouts (best.zip evaluated)"
-            )
-    for arm in ("qrl", "qrl" + SQUASHED):
+        for family in (SQUASHED, NARROW):
+            plain, other = outcome[reward], outcome[reward + family]
+            both = ~np.isnan(plain) & ~np.isnan(other)
+            if both.any():
+                text.append(
+                    f"- {_REWARD_LABELS[reward]}{FAMILY_LABELS[family]} against plain: better on "
+                    f"{int((other[both] > plain[both]).sum())}, worse on {int((other[both] < plain[both]).sum())}, "
+                    f"level on {int((other[both] == plain[both]).sum())} of {int(both.sum())} layouts (best.zip "
+                    "evaluated)"
+                )
+    for arm in ("qrl" + family for family in FAMILIES):
         ok = ~np.isnan(outcome[arm])
         if ok.sum() < 2:
             continue
@@ -361,6 +383,9 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl-squash": ("s", "magenta"),
         "true-squash": ("^", "orange"),
         ONLINE + SQUASHED: ("D", "lime"),
+        "raw" + NARROW: ("o", "grey"),
+        "qrl" + NARROW: ("s", "cyan"),
+        "true" + NARROW: ("^", "yellowgreen"),
     }
     for ax, d in zip(axes.flat, distances, strict=False):
         seed = d["layout"]
@@ -400,7 +425,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     fig.suptitle(
         "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
         "where each arm's best policy ended its evaluation episodes: raw PPO white circle, qrl reward red square, "
-        "true distance gold triangle; squashed arms silver, magenta, orange (filled: success)",
+        "true distance gold triangle; squashed silver, magenta, orange; narrow grey, cyan, yellow-green; "
+        "online lime diamond (filled: success)",
         fontsize=9,
     )
     fig.tight_layout()

@@ -22,7 +22,7 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     text = (tmp_path / "LAYOUTS.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| 900")]
     assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
-    assert all(row.count("%") == 21 for row in rows), rows  # end / best / eval of seven arms each
+    assert all(row.count("%") == 30 for row in rows), rows  # end / best / eval of ten arms each
     assert "Rank correlation" in text and "solved (>= 50%)" in text
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")

@@ -450,15 +450,17 @@ def test_online_option_errors_name_the_problem_and_write_nothing(models, tmp_pat
 
 def test_squash_bounds_the_policy_and_is_recorded_only_when_set(tmp_path):
     run = tmp_path / "run"
-    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "256", "--squash", *TINY_PPO, "--json")
+    result = run_tdrp("train", ENV, "-o", run, "--timesteps", "256", "--squash", "--log-std-init", "-1", *TINY_PPO)
     assert result.code == 0, result.stderr
     files = RunDir(run)
-    assert json.loads(files.config.read_text())["learner"]["squash"] is True
+    learner = json.loads(files.config.read_text())["learner"]
+    assert learner["squash"] is True and learner["log_std_init"] == -1.0
     model = PPO.load(files.policy, device="cpu")
     assert model.use_sde and model.policy.squash_output
     plain = tmp_path / "plain"
     assert run_tdrp("train", ENV, "-o", plain, "--timesteps", "128", *TINY_PPO).code == 0
-    assert "squash" not in json.loads(RunDir(plain).config.read_text())["learner"]  # as records made before it
+    recorded = json.loads(RunDir(plain).config.read_text())["learner"]
+    assert "squash" not in recorded and "log_std_init" not in recorded  # as records made before them
 
 
 def test_a_diverging_online_update_is_undone_and_the_reward_kept(tiny_dataset):

@@ -85,11 +85,18 @@ class PPOPreset(LearnerPreset):
         "policy's mean cannot drift past the action bounds, where clipped actions stop exploring.",
         added_later=True,
     )
+    log_std_init: float = setting(
+        0.0,
+        "--log-std-init",
+        "Initial log standard deviation of the policy's Gaussian (SB3's default 0: std 1).",
+        added_later=True,
+    )
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
             *super().rules(),
             (self.n_steps >= 1, "--n-steps must be >= 1"),
+            (-10 <= self.log_std_init <= 2, "--log-std-init must be in [-10, 2]"),
             (self.n_epochs >= 1, "--n-epochs must be >= 1"),
             (self.clip_range > 0, "--clip-range must be > 0"),
             (0 <= self.gae_lambda <= 1, "--gae-lambda must be in [0, 1]"),
@@ -112,6 +119,7 @@ class PPOPreset(LearnerPreset):
             "policy_kwargs": {
                 "net_arch": {"pi": list(self.net_arch), "vf": list(self.net_arch)},
                 **({"squash_output": True} if self.squash else {}),
+                **({"log_std_init": self.log_std_init} if self.log_std_init else {}),
             },
             **({"use_sde": True} if self.squash else {}),
         }
