@@ -64,9 +64,9 @@ SQUASHED = "-squash"
 NARROW = "-squash-narrow"
 FAMILIES = ("", SQUASHED, NARROW)
 # and the qrl reward updated online on the layout's data and the policy's episodes (`train --online
-# --online-method qrl`): the paper's answer to a false minimum the policy finds, squashed only
+# --online-method qrl`): the paper's answer to a false minimum the policy finds, in the narrow family only
 ONLINE = "qrl-online"
-ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + SQUASHED)
+ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW)
 _REWARD_LABELS = {
     "raw": "raw PPO",
     "qrl": "default reward model (qrl)",
@@ -382,7 +382,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "raw-squash": ("o", "silver"),
         "qrl-squash": ("s", "magenta"),
         "true-squash": ("^", "orange"),
-        ONLINE + SQUASHED: ("D", "lime"),
+        ONLINE + NARROW: ("D", "lime"),
         "raw" + NARROW: ("o", "grey"),
         "qrl" + NARROW: ("s", "cyan"),
         "true" + NARROW: ("^", "yellowgreen"),
