@@ -63,21 +63,18 @@ def ignore_stop_signals() -> None:
 class StopFlag:
     """Set by SIGINT or SIGTERM; checked between steps, so no write is ever cut in half.
 
-    Used as a handler (`signal.signal(SIGINT, flag)`) or, for both signals at once, with `held()`.
-    `count` says how many signals came (a second Ctrl-C while a checkpoint is written is counted,
-    not obeyed)."""
+    Used as a handler (`signal.signal(SIGINT, flag)`) or, for both signals at once, with `held()`;
+    a second signal while the flag is held (a Ctrl-C during a checkpoint's write) is not obeyed."""
 
     def __init__(self) -> None:
         self.stopped = False
         self.signum: int | None = None
-        self.count = 0
 
     def __call__(self, signum, frame) -> None:
         if self.signum is None:
             self.signum = signum
             received(signum)
         self.stopped = True
-        self.count += 1
 
     def install(self) -> None:
         for signum in STOP_SIGNALS:
