@@ -20,6 +20,8 @@ from tdrp_cli.interrupt import exit_code
 from tdrp_cli.rl.presets import settings
 
 LEARNER_SETTINGS = settings()
+# each online option's parameter of the command
+ONLINE_PARAMETERS = {"method": "online_method", "data": "online_data", "drop_nonfinite": "drop_nonfinite"}
 
 
 def _train(
@@ -84,46 +86,30 @@ def _train(
     for key, flag, kind, _ in LEARNER_SETTINGS:
         if kind is tuple and settings[key] is not None:
             settings[key] = parse_sizes(settings[key], flag)
+    fields = {
+        "env": env,
+        "reward_model": reward_model,
+        "timesteps": timesteps,
+        "seed": seed,
+        "init_policy": init_policy,
+        "online": online,
+        "checkpoint_every": checkpoint_every,
+        "vec_env": vec_env,
+    }
     if resume:  # the run's own config.json, and what the command line gives again (checked against it)
         given = {name for name in ctx.params if _given(ctx, name)}
-        fields = {
-            "env": env,
-            "reward_model": reward_model,
-            "timesteps": timesteps,
-            "seed": seed,
-            "algo": algo,
-            "preset": preset,
-            "online": online,
-            "init_policy": init_policy,
-            "checkpoint_every": checkpoint_every,
-            "vec_env": vec_env,
-        }
-        given_options = {
-            key: value
-            for key, value in online_options.items()
-            if {"method": "online_method", "data": "online_data"}.get(key, key) in given
-        }
+        given_options = {k: v for k, v in online_options.items() if ONLINE_PARAMETERS[k] in given}
         config = resume_config(
             output,
-            **{k: v for k, v in fields.items() if k in given},
+            **{k: v for k, v in {"algo": algo, "preset": preset, **fields}.items() if k in given},
             **({"online_options": given_options} if given_options else {}),
             learner={k: v for k, v in settings.items() if k in given},
         )
     else:
         name, base = preset_for(parse_env_spec(env), preset, algo)
+        learner_preset = base.with_overrides(**settings)
         config = TrainConfig(
-            env=env,
-            run_dir=output,
-            learner=base.with_overrides(**settings),
-            preset=name,
-            timesteps=timesteps,
-            seed=seed,
-            reward_model=reward_model,
-            init_policy=init_policy,
-            online=online,
-            online_options=online_options,
-            checkpoint_every=checkpoint_every,
-            vec_env=vec_env,
+            run_dir=output, learner=learner_preset, preset=name, online_options=online_options, **fields
         )
     bar, task, on_start = deferred_progress("train", config.timesteps, success="", returns="")
 

@@ -169,10 +169,9 @@ def reward_header(config: TrainConfig, reward) -> dict | None:
     return {**header, **reward.describe()}
 
 
-def check_resume(config: TrainConfig, run: RunDir) -> None:
-    """`config` agrees with the run's record on everything a resume may not change (the reward:
-    `check_same_reward`); else the contradicting option, named."""
-    record = read_record(run)
+def check_resume(config: TrainConfig, record: dict, run: RunDir) -> None:
+    """`config` agrees with the run's `record` (`read_record`) on everything a resume may not
+    change (the reward: `check_same_reward`); else the contradicting option, named."""
     now = config.to_dict()
     for key in sorted(set(record) & set(now) - RESUME_MAY_CHANGE - {"learner", "reward_model"}):
         if now[key] != record[key]:
@@ -182,11 +181,10 @@ def check_resume(config: TrainConfig, run: RunDir) -> None:
             raise _contradiction(flag_of(key), value, record["learner"].get(key), run)
 
 
-def check_same_reward(config: TrainConfig, header: dict | None, run: RunDir) -> None:
+def check_same_reward(config: TrainConfig, header: dict | None, record: dict, run: RunDir) -> None:
     """The same reward as the run's first start (`header`: what `reward_header` says of the
-    reward now): the same file contents where both were files (it may have moved), else the same
-    description (a reward given as an object)."""
-    record = read_record(run)
+    reward now; `record`: the run's config.json): the same file contents where both were files
+    (it may have moved), else the same description (a reward given as an object)."""
     before = record.get("reward")
     if (before is None) != (header is None):
         raise _contradiction("--reward-model", config.reward_model, record["reward_model"], run)

@@ -35,7 +35,7 @@ from tdrp_cli.rl.callbacks import (
     save_atomically,
     save_checkpoint,
 )
-from tdrp_cli.rl.config import TrainConfig, check_resume, check_same_reward, reward_header
+from tdrp_cli.rl.config import TrainConfig, check_resume, check_same_reward, read_record, reward_header
 from tdrp_cli.rl.run_dir import RunDir
 
 
@@ -79,9 +79,11 @@ def versions() -> dict[str, str]:
 
 @dataclass
 class _Inputs:
-    """What validation established: the reward, the online data, the env's obs dim."""
+    """What validation established: the reward and what config.json records of it, the online
+    data, the env's obs dim."""
 
     reward: Reward | None
+    reward_header: dict | None
     logged: object | None
     obs_dim: int
 
@@ -90,12 +92,14 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     """Every input checked before any file is written: the spec, the reward model and its fit to
     the env and the learner, the online data, the run directory (resumed: its record first)."""
     run = RunDir(config.run_dir, config.algo)
-    if config.resume:
-        check_resume(config, run)
+    record = read_record(run) if config.resume else None
+    if record is not None:
+        check_resume(config, record, run)
     if reward is None and config.reward_model is not None:
         reward = RewardModel.load(config.reward_model)
-    if config.resume:
-        check_same_reward(config, reward_header(config, reward), run)
+    header = reward_header(config, reward)  # what config.json records of it (a file is hashed once)
+    if record is not None:
+        check_same_reward(config, header, record, run)
     probe = make_env(config.env)  # a bad spec fails here
     obs_dim = probe.observation_space.shape[0]
     probe.close()
@@ -115,14 +119,13 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
                 f"{run.path}: already holds files; pass --resume to continue that run, or a new directory"
             )
         check_parent(run.path)
-    return _Inputs(reward, logged, obs_dim)
+    return _Inputs(reward, header, logged, obs_dim)
 
 
-def _write_records(config: TrainConfig, run: RunDir, reward: Reward | None) -> None:
+def _write_records(config: TrainConfig, run: RunDir, header: dict | None) -> None:
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     # what the learner was given, after the preset's caps (PPO: batch_size <= n_steps * num_envs)
     used = {k: v for k, v in config.learner.kwargs().items() if k != "policy_kwargs"}
-    header = reward_header(config, reward)
     resolved = {**config.to_dict(), "learner_used": used, "reward": header, "started": stamp}
     run.write_json(run.resume_config(stamp) if config.resume else run.config, resolved)
     with open(run.command, "a") as stream:
@@ -239,7 +242,7 @@ def _build(
         env.close()
         raise
     run.path.mkdir(exist_ok=True)
-    _write_records(config, run, inputs.reward)
+    _write_records(config, run, inputs.reward_header)
     done_steps = model.num_timesteps if config.resume else 0
     if config.resume and run.progress.exists():  # SB3 rewrites it; keep the old rows
         run.progress.rename(run.progress_before(done_steps))
