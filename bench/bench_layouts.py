@@ -46,7 +46,7 @@ from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
 from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid  # noqa: E402
 from tdrp_cli.eval.metrics import evaluate, goal_centres, maze_truth  # noqa: E402
-from tdrp_cli.rl.presets import MAZE, LearnerPreset  # noqa: E402
+from tdrp_cli.rl.presets import MAZE, SQUASHED_MEAN_CLIP, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
 from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
 
@@ -62,22 +62,34 @@ SQUASHED = "-squash"
 # squashed, and with a narrower initial Gaussian (log-std -1, std 0.37): squashed with SB3's std 1
 # the qrl arms found little and went NaN; narrowed, a one-off qrl run on 9001 reached 100%
 NARROW = "-squash-narrow"
-FAMILIES = ("", SQUASHED, NARROW)
+# the narrow family with the Gaussian's mean clipped to [-2, 2] (`train --squash`'s default since
+# the narrow qrl arm went NaN on 9002: its ratio overflowed with the mean far past tanh's saturation,
+# tdrp_cli/policies.py); the two families above ran unclipped (--clip-mean 0)
+CLIPPED = "-clip"
+FAMILIES = ("", SQUASHED, NARROW, CLIPPED)
 # and the qrl reward updated online on the layout's data and the policy's episodes (`train --online
 # --online-method qrl`): the paper's answer to a false minimum the policy finds, in the narrow family only
 ONLINE = "qrl-online"
-ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW)
+ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW, ONLINE + CLIPPED)
+# what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
+# unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
+DEFAULT_ARMS = (*REWARDS, *(r + CLIPPED for r in REWARDS), ONLINE + CLIPPED)
 _REWARD_LABELS = {
     "raw": "raw PPO",
     "qrl": "default reward model (qrl)",
     "true": "true shortest path",
     ONLINE: "qrl, updated online",
 }
-FAMILY_LABELS = {"": "", SQUASHED: ", squashed", NARROW: ", squashed, narrow start"}
+FAMILY_LABELS = {
+    "": "",
+    SQUASHED: ", squashed",
+    NARROW: ", squashed, narrow start",
+    CLIPPED: ", squashed, narrow start, clipped mean",
+}
 
 
 def family_of(arm: str) -> str:
-    return next((f for f in (NARROW, SQUASHED) if arm.endswith(f)), "")
+    return next((f for f in (CLIPPED, NARROW, SQUASHED) if arm.endswith(f)), "")
 
 
 def reward_of(arm: str) -> str:
@@ -91,9 +103,11 @@ ARM_LABELS = {arm: _REWARD_LABELS[reward_of(arm)] + FAMILY_LABELS[family_of(arm)
 
 def arm_learner(arm: str, scale: Scale) -> LearnerPreset:
     family = family_of(arm)
+    if family == CLIPPED:
+        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0, clip_mean=SQUASHED_MEAN_CLIP)
     if family == NARROW:
-        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0)
-    return scale.ppo.with_overrides(squash=True) if family == SQUASHED else scale.ppo
+        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0, clip_mean=0.0)
+    return scale.ppo.with_overrides(squash=True, clip_mean=0.0) if family == SQUASHED else scale.ppo
 
 
 @dataclass(frozen=True)
@@ -241,6 +255,8 @@ def _pct(values) -> str:
 
 def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> None:
     distances, shaping = rows["distance"], rows["shaping"]
+    run = {r["arm"] for r in shaping}
+    arms = [a for a in ARMS if a in run]  # columns for the arms with a run
     by = {(r["layout"], r["arm"], r["seed"]): r for r in shaping}
     seeds_of = {
         (r["layout"], r["arm"]): sorted(s for (lay, a, s) in by if lay == r["layout"] and a == r["arm"])
@@ -263,13 +279,13 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "## Per layout",
         "",
         "| layout | path / line | qrl Spearman | qrl descent | tdrp descent | x-y descent | "
-        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in ARMS)
+        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms)
         + " |",
-        "|---" * (6 + len(ARMS)) + "|",
+        "|---" * (6 + len(arms)) + "|",
     ]
     for d in distances:
         cells = []
-        for arm in ARMS:
+        for arm in arms:
             runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
             nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
             cells.append(
@@ -328,16 +344,14 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
         beats = int((qrl[weak] > raw[weak]).sum())
         solvable = ok & (true > 0)  # where the ceiling itself gets somewhere
         half = int((qrl[solvable] >= 0.5 * true[solvable]).sum())
-        which = {"": "PPO as the maze preset has it", SQUASHED: "squashed PPO", NARROW: "squashed PPO, narrow start"}[
-            family
-        ]
+        which = "PPO as the maze preset has it" if not family else "PPO" + FAMILY_LABELS[family]
         text += [
             f"- {which}: where raw PPO stays below 50% ({int(weak.sum())} layouts) the reward model beats it on "
             f"{beats}; of the {int(solvable.sum())} layouts where the true distance succeeds at all, it reaches "
             f"half of that arm's success or more on {half}",
         ]
     for reward in REWARDS:
-        for family in (SQUASHED, NARROW):
+        for family in FAMILIES[1:]:
             plain, other = outcome[reward], outcome[reward + family]
             both = ~np.isnan(plain) & ~np.isnan(other)
             if both.any():
@@ -386,6 +400,10 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "raw" + NARROW: ("o", "grey"),
         "qrl" + NARROW: ("s", "cyan"),
         "true" + NARROW: ("^", "yellowgreen"),
+        ONLINE + CLIPPED: ("D", "springgreen"),
+        "raw" + CLIPPED: ("P", "black"),
+        "qrl" + CLIPPED: ("P", "blue"),
+        "true" + CLIPPED: ("P", "darkorange"),
     }
     for ax, d in zip(axes.flat, distances, strict=False):
         seed = d["layout"]
@@ -426,7 +444,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
         "where each arm's best policy ended its evaluation episodes: raw PPO white circle, qrl reward red square, "
         "true distance gold triangle; squashed silver, magenta, orange; narrow grey, cyan, yellow-green; "
-        "online lime diamond (filled: success)",
+        "clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond "
+        "(filled: success)",
         fontsize=9,
     )
     fig.tight_layout()
@@ -452,7 +471,7 @@ def main() -> None:
         prog="python -m bench.bench_layouts", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--parts", default="distance,shaping,report")
-    parser.add_argument("--arms", default=",".join(ARMS), help=f"Comma-separated, of {', '.join(ARMS)}.")
+    parser.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Comma-separated, of {', '.join(ARMS)}.")
     parser.add_argument("--seeds", default="0", help="PPO seeds, comma-separated (e.g. 0,1,2).")
     parser.add_argument("--layouts", default=None, help="A subset of the layout seeds, comma-separated.")
     parser.add_argument("--out", type=Path, default=cache_root() / "layouts", help="Cache (bench.lib.cache).")

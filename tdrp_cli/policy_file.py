@@ -43,9 +43,14 @@ def algo_of(path: Path) -> str:
     text = f"{policy.get('__module__', '')} {policy.get('__init__', '')}"
     if "SACPolicy." in text:
         return "sac"
-    if "ActorCriticPolicy." in text:
+    if "ActorCriticPolicy." in text or _is_clipped_policy(policy):
         return "ppo"
     raise PolicyError(f"{path}: a policy of neither PPO nor SAC; tdrp loads those two")
+
+
+def _is_clipped_policy(entry: dict[str, Any]) -> bool:
+    """tdrp's squashed PPO policy (tdrp_cli/policies.py), known by its module and its own __init__."""
+    return entry.get("__module__") == "tdrp_cli.policies" and "ClippedMeanPolicy." in str(entry.get("__init__"))
 
 
 def _is_replay_buffer(entry: dict[str, Any]) -> bool:
@@ -64,11 +69,15 @@ def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
     from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
     from stable_baselines3.sac.policies import SACPolicy
 
+    from tdrp_cli.policies import ClippedMeanPolicy
+
     if key == "observation_space":
         return _check_space(entry, env.observation_space, key, path)
     if key == "action_space":
         return _check_space(entry, env.action_space, key, path)
     init = str(entry.get("__init__", ""))
+    if key == "policy_class" and _is_clipped_policy(entry):
+        return ClippedMeanPolicy
     if key == "policy_class" and "ActorCriticPolicy." in init:
         return ActorCriticPolicy
     if key == "policy_class" and "SACPolicy." in init:

@@ -1,5 +1,6 @@
 """`bench_layouts` in miniature: generated layouts, their data, both encoders' ground-truth figures,
-PPO with the three rewards, plain and squashed, the report and its landscape grid; a second run reuses everything."""
+PPO with the three rewards (plain, squashed with a clipped mean, online), the report and its landscapes;
+a second run reuses everything."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     text = (tmp_path / "LAYOUTS.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| 900")]
     assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
-    assert all(row.count("%") == 30 for row in rows), rows  # end / best / eval of ten arms each
+    assert all(row.count("%") == 21 for row in rows), rows  # end / best / eval of the seven default arms each
     assert "Rank correlation" in text and "solved (>= 50%)" in text
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")

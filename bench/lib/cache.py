@@ -31,6 +31,7 @@ from tdrp_cli.encoder.fit import FitConfig, fit_encoder
 from tdrp_cli.encoder.io import encoder_fingerprint, load_encoder, save_encoder
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.rl.presets import LearnerPreset
 from tdrp_cli.rl.run_dir import RunDir
 from tdrp_cli.rl.train import TrainConfig, train
 
@@ -49,9 +50,15 @@ def cache_root() -> Path:
     return (Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "tdrp" / "bench").resolve()
 
 
+def _recorded(value: object) -> object:
+    """How a digest sees a value JSON cannot hold: a learner preset by its record (so a setting added
+    later, at its default, changes no key), anything else by its text."""
+    return value.to_dict() if isinstance(value, LearnerPreset) else str(value)
+
+
 def digest(record: object, root: Path) -> str:
     """A stable hash of a JSON-able record; paths under `root` or the project count relative to them."""
-    text = json.dumps(record, sort_keys=True, default=str)
+    text = json.dumps(record, sort_keys=True, default=_recorded)
     for base, name in ((root.resolve(), "<cache>"), (ROOT, "<project>")):  # the cache first: it may be inside
         text = text.replace(str(base), name)
     return hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]

@@ -95,7 +95,7 @@ class TrainConfig:
     @classmethod
     def from_record(cls, record: dict, run_dir: Path) -> TrainConfig:
         """The config a run directory's config.json records (the directory as it is named now)."""
-        learner = LEARNERS[record["algo"]](**{**record["learner"], "net_arch": tuple(record["learner"]["net_arch"])})
+        learner = LEARNERS[record["algo"]].from_record(record["learner"])
         return cls(
             env=record["env"],
             run_dir=run_dir,

@@ -21,6 +21,10 @@ def setting(default, flag: str, help: str, added_later: bool = False):
     return field(default=default, metadata={"flag": flag, "help": help, "added_later": added_later})
 
 
+# SB3's SAC clips a gSDE Gaussian's mean to this (its `clip_mean` default); --squash does the same
+SQUASHED_MEAN_CLIP = 2.0
+
+
 class LearnerPreset:
     """What every learner's preset does: overrides from the command line, checks, a record."""
 
@@ -38,6 +42,11 @@ class LearnerPreset:
         preset = replace(self, **given)
         preset.check()
         return preset
+
+    @classmethod
+    def from_record(cls, record: dict):
+        """The preset a record (`to_dict`) describes."""
+        return cls(**{**record, "net_arch": tuple(record["net_arch"])})
 
     def check(self) -> None:
         for f in fields(self):  # no setting may be NaN or inf, whatever its own rule says
@@ -91,12 +100,20 @@ class PPOPreset(LearnerPreset):
         "Initial log standard deviation of the policy's Gaussian (SB3's default 0: std 1).",
         added_later=True,
     )
+    clip_mean: float = setting(
+        SQUASHED_MEAN_CLIP,
+        "--clip-mean",
+        "With --squash: the Gaussian's mean is clipped to [-c, c] (SB3's SAC does so with gSDE), "
+        "so that it stays where tanh still moves; 0: unclipped, which can overflow PPO's ratio.",
+        added_later=True,
+    )
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
             *super().rules(),
             (self.n_steps >= 1, "--n-steps must be >= 1"),
             (-10 <= self.log_std_init <= 2, "--log-std-init must be in [-10, 2]"),
+            (self.clip_mean >= 0, "--clip-mean must be >= 0 (0: unclipped)"),
             (self.n_epochs >= 1, "--n-epochs must be >= 1"),
             (self.clip_range > 0, "--clip-range must be > 0"),
             (0 <= self.gae_lambda <= 1, "--gae-lambda must be in [0, 1]"),
@@ -120,9 +137,34 @@ class PPOPreset(LearnerPreset):
                 "net_arch": {"pi": list(self.net_arch), "vf": list(self.net_arch)},
                 **({"squash_output": True} if self.squash else {}),
                 **({"log_std_init": self.log_std_init} if self.log_std_init else {}),
+                **({"clip_mean": self.clip_mean} if self.clipped else {}),
             },
             **({"use_sde": True} if self.squash else {}),
         }
+
+    @property
+    def clipped(self) -> bool:
+        return self.squash and self.clip_mean > 0
+
+    @property
+    def policy(self):
+        """SB3's policy class (or its name) for these settings."""
+        from tdrp_cli.policies import ClippedMeanPolicy
+
+        return ClippedMeanPolicy if self.clipped else "MlpPolicy"
+
+    def to_dict(self) -> dict:
+        """The clip acts only on a squashed policy, and a squashed run recorded before it existed
+        was unclipped: so it is recorded when --squash is on and the mean is clipped (a record, or
+        a cache key, of a clipped run never matches an unclipped one, old or new)."""
+        record = super().to_dict()
+        record.pop("clip_mean", None)
+        return {**record, "clip_mean": self.clip_mean} if self.clipped else record
+
+    @classmethod
+    def from_record(cls, record: dict) -> PPOPreset:
+        legacy = {"clip_mean": 0.0} if record.get("squash") and "clip_mean" not in record else {}
+        return super().from_record({**record, **legacy})
 
     @property
     def rollout_steps(self) -> int:

@@ -180,7 +180,7 @@ def _new(config: TrainConfig, env):
     from stable_baselines3 import PPO, SAC
 
     if config.algo == "ppo":
-        return PPO("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0, **config.learner.kwargs())
+        return PPO(config.learner.policy, env, seed=config.seed, device="cpu", verbose=0, **config.learner.kwargs())
     from tdrp_cli.rl.replay import ShapedReplayBuffer
 
     return SAC(
