@@ -44,6 +44,7 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench.bench_data
 	$(BIN)/python -m bench.bench_encoder
+	$(BIN)/python -m bench.bench_robosuite_speed
 
 # The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
 # PPO over 3 seeds for raw reward and each reward model on maze:medium with and without 16

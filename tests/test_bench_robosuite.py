@@ -36,3 +36,15 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     assert time.perf_counter() - started < 60  # every demo set, encoder, run and evaluation came from the cache
     assert again.stdout.count("(0 s)") == 3, again.stdout
+
+
+def test_throughput_smoke_measures_every_column_and_checks_identity():
+    command = [sys.executable, "-m", "bench.bench_robosuite_speed", "--smoke"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.splitlines()
+    assert any(line.strip().startswith("MuJoCo mj_step alone") for line in lines), proc.stdout
+    trials = [line for line in lines if "lite_physics off" in line or "observables once per step" in line]
+    assert len(trials) == 2 and all("bit-identical" in line for line in trials), proc.stdout
+    assert any("tdrp collect" in line and "overhead" in line for line in lines), proc.stdout
