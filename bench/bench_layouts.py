@@ -162,6 +162,10 @@ def encoder_of(root: Path, seed: int, data, scale: Scale, method: str):
     return fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
 
 
+# the distance figures whose rank correlation with the qrl arms' success the report gives
+PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_spearman_goal")
+
+
 def distance_row(root: Path, seed: int, scale: Scale) -> dict:
     data, held = layout_data(root, seed, scale)
     layout = layout_of(seed, scale)
@@ -173,6 +177,7 @@ def distance_row(root: Path, seed: int, scale: Scale) -> dict:
             f"{method}_spearman_goal": report["encoder_truth_spearman_goal"],
             f"{method}_descent": report["encoder_descent"],
             f"{method}_goal_set_descent": report["encoder_goal_set_descent"],
+            f"{method}_start_progress": report["encoder_start_progress"],
             f"{method}_fit_seconds": seconds,
         }
         row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
@@ -374,7 +379,7 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
         if np.ptp(outcome[arm][ok]) == 0:
             text.append(f"- undefined: the arm's success is {outcome[arm][ok][0]:.0%} on every layout run")
             continue
-        for key in ("qrl_descent", "qrl_goal_set_descent", "qrl_spearman_goal"):
+        for key in PREDICTORS:
             figure_values = np.array([d[key] for d in distances])[ok]
             text.append(f"- {key}: {spearman(figure_values, outcome[arm][ok]):.2f}")
     return text
@@ -453,11 +458,13 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     plt.close(fig)
 
 
-def _saved(store: Path, rows: dict, kind: str) -> dict:
+def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> dict:
     """`rows` with its newest row of `kind` merged into the store as it is on disk now (another
-    process may be filling other arms of the same store), written under a temporary name."""
+    process may be filling other arms of the same store), written under a temporary name; rows
+    on disk whose key is in `replace` give way to this process's."""
     on_disk = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     key = (lambda r: r["layout"]) if kind == "distance" else (lambda r: (r["layout"], r["arm"], r["seed"]))
+    on_disk[kind] = [r for r in on_disk[kind] if key(r) not in replace or r in rows[kind]]
     known = {key(r) for r in on_disk[kind]}
     on_disk[kind] += [r for r in rows[kind] if key(r) not in known]
     tmp = store.with_name(store.name + ".tmp")
@@ -486,11 +493,14 @@ def main() -> None:
     store = args.out / f"rows-{digest(scale.__dict__, args.out)}.json"  # the figures of this scale's runs
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
+        # a row from before a figure was added is made again (from the cached encoders: seconds)
+        stale = {r["layout"] for r in rows["distance"] if not set(PREDICTORS) <= set(r)}
+        rows["distance"] = [r for r in rows["distance"] if r["layout"] not in stale]
         done = {r["layout"] for r in rows["distance"]}
         for seed in chosen:
             if seed not in done:
                 rows["distance"].append(distance_row(args.out, seed, scale))
-                rows = _saved(store, rows, "distance")
+                rows = _saved(store, rows, "distance", replace=stale)
                 print(json.dumps(rows["distance"][-1]), flush=True)
     if "shaping" in parts:
         done = {(r["layout"], r["arm"], r["seed"]) for r in rows["shaping"]}

@@ -15,6 +15,7 @@ from tdrp_cli.envs import make_env, make_expert, parse_env_spec
 from tdrp_cli.envs.maze import MazeLayout, maze_layout_of
 from tdrp_cli.envs.maze_generator import MIN_PATH, RandomMaze
 from tdrp_cli.errors import EnvSpecError
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid
 from tdrp_cli.eval.metrics import dataset_layout
 from tdrp_cli.rollout import rollout
 
@@ -184,3 +185,13 @@ def test_data_without_a_layout_has_no_ground_truth(tmp_path):
     assert run_tdrp("fit-encoder", SHIPPED, "--method", "identity", "-o", encoder).code == 0
     land = run_tdrp("viz", "--landscape", encoder, SHIPPED, "-o", tmp_path / "land.png")
     assert land.code == 2 and "records no maze layout" in land.error_line()
+
+
+def test_start_progress_follows_descent_from_the_start_along_the_true_path():
+    """The start-progress figure: the true distance leads all the way, a straight line behind a
+    wall gets nowhere (the detour's start faces the wall), a flat distance does not move."""
+    layout = MazeLayout.from_spec(parse_env_spec("maze:detour"))
+    grid, start = FreeSpaceGrid(layout), layout.cell_center(layout.start_cells[0])
+    assert grid.progress_from(grid.geodesic, start) > 0.99
+    assert grid.progress_from(np.linalg.norm(grid.xy - grid.goal_xy, axis=1), start) < 0.1
+    assert grid.progress_from(np.zeros(len(grid.xy)), start) == 0.0

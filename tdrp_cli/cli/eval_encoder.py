@@ -19,6 +19,7 @@ ROWS = [
     ("truth_spearman_still", "ground truth: to the goal set, at rest"),
     ("truth_spearman_moving", "  to the goal set, random velocities"),
     ("goal_set_descent", "  descent on it reaches the goal"),
+    ("start_progress", "  of the path, descent on it from the start"),
 ]
 
 

@@ -104,6 +104,15 @@ class FreeSpaceGrid:
             best = best[best]
         return best
 
+    def progress_from(self, values: np.ndarray, start_xy: np.ndarray) -> float:
+        """How much of the true path to the goal steepest descent of `values` covers from the
+        point nearest `start_xy`: 1 - (true distance where it ends) / (true distance at the start);
+        1 reaches the goal, 0 (or below) gets nowhere. Where a fixed-start policy following the
+        distance would be led."""
+        start = int(np.argmin(np.linalg.norm(self.xy - start_xy, axis=1)))
+        end = self.descend(values)[start]
+        return float(1.0 - self.geodesic[end] / self.geodesic[start])
+
     def descent_fraction(self, values: np.ndarray, radius: float = 0.5 * CELL_SIZE) -> float:
         """Fraction of points whose steepest descent ends within `radius` of the goal."""
         end = self.descend(values)

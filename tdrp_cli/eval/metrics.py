@@ -43,6 +43,7 @@ class MazeTruth:
     goal_set_descent: float  # steepest descent on the distance to the goal set reaches the goal
     spearman_goal: float  # distance to the goal at rest, zero velocity
     descent: float  # steepest descent on the distance to the goal at rest reaches the goal
+    start_progress: float  # share of the true path covered by descent on the distance to the goal set from the start
     distance_still: np.ndarray  # (M,) distance to the goal set at zero velocity, for pictures
     distance_goal: np.ndarray  # (M,) distance to the goal at rest, at zero velocity
 
@@ -91,7 +92,8 @@ def maze_truth(
     DISTRACTOR_DRAWS draws (the Spearman figures and the pictures use the first)."""
     names = data.meta.obs_names
     draws = DISTRACTOR_DRAWS if any(n.startswith("distractor[") for n in names) else 1
-    set_descents, goal_descents = [], []
+    set_descents, goal_descents, progress = [], [], []
+    starts = [grid.layout.cell_center(cell) for cell in grid.layout.start_cells]
     for draw in range(draws):
         still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
         z_still = encoder.encode(still)
@@ -100,6 +102,7 @@ def maze_truth(
         to_goal = np.linalg.norm(z_still - encoder.encode(at_goal), axis=1)
         set_descents.append(grid.descent_fraction(to_set))
         goal_descents.append(grid.descent_fraction(to_goal))
+        progress.append(np.mean([grid.progress_from(to_set, start) for start in starts]))
         if draw == 0:
             dist_still, dist_goal = to_set, to_goal
     velocities = data.obs[rng.integers(data.num_steps, size=len(grid.xy))][:, velocity_columns(names)]
@@ -111,6 +114,7 @@ def maze_truth(
         float(np.mean(set_descents)),
         spearman(dist_goal, grid.geodesic),
         float(np.mean(goal_descents)),
+        float(np.mean(progress)),
         dist_still,
         dist_goal,
     )
@@ -138,6 +142,7 @@ def evaluate(
             report[f"{name}_goal_set_descent"] = truth.goal_set_descent
             report[f"{name}_truth_spearman_goal"] = truth.spearman_goal
             report[f"{name}_descent"] = truth.descent
+            report[f"{name}_start_progress"] = truth.start_progress
     if grid is not None:
         report["xy_descent"] = grid.descent_fraction(np.linalg.norm(grid.xy - grid.goal_xy, axis=1))
         report["true_descent"] = grid.descent_fraction(grid.geodesic)
