@@ -1,7 +1,8 @@
 """robosuite, the paper's own domain: does a reward model from `tdrp shape` make a manipulation task
 learn faster than its sparse reward? (The paper's Figure 4, on this machine.)
 
-Per task: expert demonstrations recorded by `collect` (the scripted expert), the default encoder
+Per task: expert demonstrations recorded by `collect` (the scripted expert) from perturbed starts
+(`initialization_noise`, radians on the robot's initial joints), the default encoder
 (qrl, step 25) fitted on them, its goal set, and a reward model (lambda from the paper's Table 2
 where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a `train` run:
 
@@ -84,6 +85,11 @@ ARMS = (
 class Scale:
     steps: int = 300_000
     demos: int = 100
+    # the demos start from the robot's joints perturbed by this much (radians; robosuite's own
+    # starts: 0.02): from robosuite's starts alone the Door encoder rated a state the demos never
+    # visit (the gripper 37 cm below the handle) at 25% of the start's distance, a false minimum
+    # SAC parked at for 200k steps; fitted on demos from perturbed starts, 82% (README)
+    demo_noise: float = 0.3
     seeds: dict | None = None  # task -> seeds
     eval_episodes: int = 20
     checkpoint_every: int = 25_000
@@ -105,6 +111,7 @@ class Scale:
         return cls(
             steps=300,
             demos=2,
+            demo_noise=0.05,  # two demos of 150 steps: from farther starts the expert may not finish
             seeds={"Door": 1, "Lift": 1},
             eval_episodes=1,
             checkpoint_every=150,
@@ -121,6 +128,13 @@ def env_of(task: str, scale: Scale, dense: bool = False) -> str:
     return f"robosuite:{task}" + ("?" + "&".join(options) if options else "")
 
 
+def demos_of(root: Path, task: str, scale: Scale) -> Path:
+    """The task's expert demos (recorded once, bench.lib.cache), from perturbed starts."""
+    env = env_of(task, scale)
+    env += ("&" if "?" in env else "?") + f"initialization_noise={scale.demo_noise}"
+    return collected(root, f"{task}-expert", env, "expert", scale.demos, seed=0)
+
+
 ENCODER_OF = {"model": "qrl", "model-tdrp": "tdrp"}  # the encoder method behind each reward-model arm
 
 
@@ -131,8 +145,7 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
     methods = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
     if not methods:
         return {}
-    demos = collected(root, f"{task}-expert", env_of(task, scale), "expert", scale.demos, seed=0)
-    data = load_dataset(demos)
+    data = load_dataset(demos_of(root, task, scale))
     models = {}
     for method in methods:
         encoder, _ = fitted(root, f"{task}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
@@ -147,8 +160,7 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     learner = scale.sac if arm.algo == "sac" else scale.ppo
     online = {}
     if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
-        demos = collected(root, f"{task}-expert", env_of(task, scale), "expert", scale.demos, seed=0)
-        online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos)]}}
+        online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos_of(root, task, scale))]}}
     return {
         **online,
         "env": env_of(task, scale, dense=arm.reward == "dense"),
@@ -297,7 +309,8 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         f"Written by `{command}` on {stamp}, on {platform.machine()} with 2 cores and no GPU, from the runs "
         f"finished in the cache. Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
         "",
-        f"Protocol: {scale.demos} scripted-expert demonstrations per task (`collect --policy expert`), the default "
+        f"Protocol: {scale.demos} scripted-expert demonstrations per task (`collect --policy expert`) from perturbed "
+        f"starts (`initialization_noise={scale.demo_noise}`: the robot's initial joints, in radians), the default "
         "encoder (qrl, step 25) fitted on them, its goal set, lambda from the paper's Table 2 (Door 0.05) or else "
         "lambda * d(s_0) = 0.5; SAC preset `robosuite` (robosuite's benchmark: batch 128, 1 gradient step per env "
         "step, 256-256), PPO preset `paper` (Table 3, 8 envs); horizon 500; success over the last 100 training "

@@ -98,6 +98,28 @@ def test_bad_robosuite_specs():
         make_expert(make_env("robosuite:Stack?max_steps=2"))
     with pytest.raises(EnvSpecError, match="one arm"):  # a bimanual robot: two arms in one robot's action
         make_expert(make_env("robosuite:Lift?robots=Baxter&max_steps=2"))
+    with pytest.raises(EnvSpecError, match="initialization_noise=3 in robosuite:Door.*expected 0 to 1"):
+        make_env("robosuite:Door?initialization_noise=3")
+
+
+def test_initialization_noise_spreads_the_arm_s_starts():
+    """`initialization_noise=0.3` is Gaussian noise of 0.3 rad on the initial joints (robosuite's
+    default: 0.02), so the starts, and demos from them, cover more of the arm's states."""
+
+    def joint_spread(spec: str) -> float:
+        env = make_env(spec)
+        suite = env.get_wrapper_attr("robosuite_env")
+        joints = []
+        for seed in range(8):
+            env.reset(seed=seed)
+            joints.append(np.array(suite.sim.data.qpos[suite.robots[0]._ref_joint_pos_indexes]))
+        return float(np.std(joints, axis=0).mean())
+
+    default, noisy = (
+        joint_spread("robosuite:Door?max_steps=2"),
+        joint_spread("robosuite:Door?max_steps=2&initialization_noise=0.3"),
+    )
+    assert default < 0.05 < 0.15 < noisy
 
 
 @pytest.mark.parametrize("task,action_dim", [("NutAssemblySquare", 7), ("Wipe", 6), ("TwoArmPegInHole", 12)])

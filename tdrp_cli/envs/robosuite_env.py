@@ -21,6 +21,10 @@ from tdrp_cli.envs.spec import EnvSpec, parse_literal
 from tdrp_cli.errors import EnvSpecError
 
 ROBOSUITE_LOGGER = "robosuite_logs"  # the name robosuite.utils.log_utils.DefaultLogger uses
+# `initialization_noise=<radians>`: Gaussian noise on the robot's initial joints (robosuite's own
+# option, given a magnitude; its default is 0.02). Demos from such starts cover the arm's states
+# that a learning policy visits and a scripted expert from robosuite's starts never does.
+MAX_INITIALIZATION_NOISE = 1.0
 RESERVED_OPTIONS = {"horizon": "set max_steps instead", "ignore_done": "episodes must end at max_steps"}
 DEFAULTS: dict[str, Any] = {
     "robots": "Panda",
@@ -173,6 +177,12 @@ def _make_kwargs(spec: EnvSpec, horizon: int) -> tuple[dict[str, Any], bool]:
             terminate_on_success = value
         elif key == "robots" and isinstance(value, str) and "," in value:
             kwargs[key] = value.split(",")
+        elif key == "initialization_noise" and isinstance(value, int | float) and not isinstance(value, bool):
+            if not 0 <= value <= MAX_INITIALIZATION_NOISE:
+                raise EnvSpecError(
+                    f"option initialization_noise={raw} in {spec}: expected 0 to {MAX_INITIALIZATION_NOISE} (radians)"
+                )
+            kwargs[key] = {"magnitude": float(value), "type": "gaussian"}
         else:
             kwargs[key] = value
     kwargs["horizon"] = horizon
