@@ -323,17 +323,23 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
     print(f"wrote {out}")
 
 
+def _per_layout(distances: list, shaping: list, arm: str, key: str) -> np.ndarray:
+    """An arm's `key` figure (evaluated, final) per layout, the mean over seeds; NaN where not run."""
+    return np.array(
+        [
+            np.mean([r[key] for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
+            for d in distances
+        ]
+    )
+
+
 def _outcomes(distances: list, shaping: list) -> list[str]:
     """Each arm's distribution over layouts, the comparisons between arms, and how well each
     distance figure predicts the learned-reward arms' success."""
     text = []
     outcome = {}
     for arm in ARMS:
-        per_layout = [
-            np.mean([r["evaluated"] for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
-            for d in distances
-        ]
-        outcome[arm] = np.array(per_layout)
+        outcome[arm] = _per_layout(distances, shaping, arm, "evaluated")
         done = outcome[arm][~np.isnan(outcome[arm])]
         if len(done):
             text.append(
@@ -366,22 +372,33 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
                     f"level on {int((other[both] == plain[both]).sum())} of {int(both.sum())} layouts (best.zip "
                     "evaluated)"
                 )
-    for arm in ("qrl" + family for family in FAMILIES):
-        ok = ~np.isnan(outcome[arm])
-        if ok.sum() < 2:
+    return text + _predictions(distances, shaping)
+
+
+def _predictions(distances: list, shaping: list) -> list[str]:
+    """How well each distance figure predicts the learned-reward arms' success: its rank
+    correlation over layouts, with the deterministic and with the training success."""
+    text = []
+    for arm in (r + family for family in FAMILIES for r in ("qrl", ONLINE)):
+        if arm not in ARMS:
             continue
-        text += [
-            "",
-            f"Rank correlation (Spearman, over layouts) of each distance figure with the {arm} arm's "
-            "evaluated success:",
-            "",
-        ]
-        if np.ptp(outcome[arm][ok]) == 0:
-            text.append(f"- undefined: the arm's success is {outcome[arm][ok][0]:.0%} on every layout run")
-            continue
-        for key in PREDICTORS:
-            figure_values = np.array([d[key] for d in distances])[ok]
-            text.append(f"- {key}: {spearman(figure_values, outcome[arm][ok]):.2f}")
+        for name, key in (("best.zip evaluated", "evaluated"), ("last-100-episode", "final")):
+            success = _per_layout(distances, shaping, arm, key)
+            ok = ~np.isnan(success)
+            if ok.sum() < 2:
+                continue
+            text += [
+                "",
+                f"Rank correlation (Spearman, over layouts) of each distance figure with the {arm} arm's "
+                f"{name} success:",
+                "",
+            ]
+            if np.ptp(success[ok]) == 0:
+                text.append(f"- undefined: the arm's success is {success[ok][0]:.0%} on every layout run")
+                continue
+            for figure in PREDICTORS:
+                figure_values = np.array([d[figure] for d in distances])[ok]
+                text.append(f"- {figure}: {spearman(figure_values, success[ok]):.2f}")
     return text
 
 
