@@ -39,48 +39,6 @@ def test_reset_seed_reproduces_the_scene():
     assert not np.array_equal(first, env.reset(seed=8)[0])
 
 
-def _episode(env, seed: int = 3, steps: int = 40) -> np.ndarray:
-    obs, _ = env.reset(seed=seed)
-    actions = np.random.default_rng(seed).uniform(-1, 1, (steps, *env.action_space.shape))
-    return np.stack([obs, *(env.step(a)[0] for a in actions)])
-
-
-@pytest.mark.parametrize("task", ["Door", "TwoArmPegInHole"])
-def test_observables_updated_once_per_step_leave_episodes_bit_identical(task):
-    """tdrp's envs update observables at each control step's end only; the observations must be
-    robosuite's own loop's (an update at every substep), bit for bit."""
-    fast, own = make_env(f"robosuite:{task}?max_steps=50"), make_env(f"robosuite:{task}?max_steps=50")
-    suite = own.get_wrapper_attr("robosuite_env")
-    del suite._update_observables  # back to robosuite's method
-    assert np.array_equal(_episode(fast), _episode(own))
-
-
-def _smoothing():
-    """A stateful filter: its output depends on how many samples it has seen."""
-    state = {}
-
-    def smooth(value):
-        state["v"] = value if "v" not in state else 0.5 * state["v"] + 0.5 * value
-        return state["v"]
-
-    return smooth
-
-
-def test_a_filtered_observable_sampled_faster_gets_robosuites_own_loop():
-    """A sensor sampled five times a control step through a filter sees every sample, which the
-    once-per-step shortcut would skip: the shortcut must stand aside, so the env steps exactly as
-    robosuite's loop does."""
-    plain, fast, own = (make_env("robosuite:Lift?max_steps=50") for _ in range(3))
-    for env in (fast, own):
-        suite = env.get_wrapper_attr("robosuite_env")
-        suite.modify_observable("robot0_eef_pos", "sampling_rate", 100)
-        suite.modify_observable("robot0_eef_pos", "filter", _smoothing())
-    del own.get_wrapper_attr("robosuite_env")._update_observables
-    filtered = _episode(fast)
-    assert not np.array_equal(filtered, _episode(plain))  # the filter shows: the test tells the loops apart
-    assert np.array_equal(filtered, _episode(own))
-
-
 def test_lift_expert_collects_successful_episodes(tmp_path):
     result = run_tdrp("collect", "robosuite:Lift", "--policy", "expert", "--episodes", "2", "-o", tmp_path / "l.mcap")
     assert result.code == 0, result.stderr

@@ -108,46 +108,6 @@ class RobosuiteAdapter(gym.Wrapper):
         return np.asarray(obs, dtype=np.float32), float(reward), terminated, truncated, info
 
 
-def update_observables_once_per_step(robosuite_env: Any) -> None:
-    """Make `robosuite_env` update its observables at the last substep of each control step
-    instead of at all of them (25 at robosuite's 500 Hz physics and 20 Hz control), whenever none
-    has a delay, a filter or a corruption and each samples at the control rate. Such an observable
-    samples once per step anyway, at the step's end; two updates there (the time of the substeps
-    before, then of the last) leave every episode bit-identical (bench/bench_robosuite_speed.py
-    checks it, and measured 9-12% less time per step on Door and Lift). Any other observable set-up
-    gets robosuite's own loop; the check runs at every control step, as observables can be changed."""
-    from robosuite.utils.observables import NO_CORRUPTION, NO_DELAY, NO_FILTER
-
-    substeps = int(robosuite_env.control_timestep / robosuite_env.model_timestep)  # as robosuite's step loop
-    every_substep = robosuite_env._update_observables  # robosuite's own
-    count, fast = 0, False
-
-    def plain() -> bool:
-        return all(
-            o._corrupter is NO_CORRUPTION
-            and o._filter is NO_FILTER
-            and o._delayer is NO_DELAY
-            and abs(o._sampling_timestep - robosuite_env.control_timestep) < 1e-9
-            for o in robosuite_env._observables.values()
-        )
-
-    def update(force: bool = False) -> None:
-        nonlocal count, fast
-        if force:
-            return every_substep(force=True)
-        if count % substeps == 0:  # a control step's first substep: is this step's set-up plain?
-            fast = plain()
-        count += 1
-        if not fast:
-            return every_substep()
-        if count % substeps == 0:
-            for timestep in (robosuite_env.model_timestep * (substeps - 1), robosuite_env.model_timestep):
-                for observable in robosuite_env._observables.values():
-                    observable.update(timestep=timestep, obs_cache=robosuite_env._obs_cache, force=False)
-
-    robosuite_env._update_observables = update
-
-
 def _reseed_in_place(rng: np.random.Generator, seed: int) -> None:
     """robosuite's placement samplers and robot init noise hold references to the env's one
     `rng` (seeded only at construction); resetting its state reaches all of them, where
@@ -209,7 +169,6 @@ def make_robosuite_env(spec: EnvSpec, horizon: int) -> gym.Env:
         if not spec.options:  # then our defaults failed: a bug, not a user error
             raise
         raise EnvSpecError(f"{spec}: bad option ({_first_line(exc)})") from None
-    update_observables_once_per_step(raw)
     with warnings.catch_warnings():  # GymWrapper builds float32 Boxes from float64 bounds
         warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
         wrapped = robosuite.wrappers.GymWrapper(raw)
