@@ -464,10 +464,9 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         ax.set_yticks([])
     fig.suptitle(
         "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
-        "where each arm's best policy ended its evaluation episodes: raw PPO white circle, qrl reward red square, "
-        "true distance gold triangle; squashed silver, magenta, orange; narrow grey, cyan, yellow-green; "
-        "clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond "
-        "(filled: success)",
+        "where each arm's best policy ended its evaluation episodes (filled: success): raw PPO white circle, "
+        "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
+        "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond",
         fontsize=9,
     )
     fig.tight_layout()
