@@ -31,6 +31,8 @@ from tdrp_cli.errors import OptionError
 from tdrp_cli.interrupt import StopFlag, ignore_stop_signals
 from tdrp_cli.rollout import episode_seed, make_policy, rollout
 
+MAX_ACTION_NOISE = 2.0  # beyond this the bounds' clipping, not the policy, decides the action
+
 
 @dataclass(frozen=True)
 class CollectConfig:
@@ -42,6 +44,7 @@ class CollectConfig:
     max_steps: int | None = None
     num_envs: int = 1
     force: bool = False
+    action_noise: float = 0.0  # Gaussian noise on the policy's actions, in half-widths of the bounds
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -52,6 +55,8 @@ class CollectConfig:
             raise OptionError(f"--max-steps must be in 1..{MAX_STEPS}, got {self.max_steps}")
         if self.seed < 0:
             raise OptionError(f"--seed must be >= 0, got {self.seed}")
+        if not 0 <= self.action_noise <= MAX_ACTION_NOISE:
+            raise OptionError(f"--action-noise must be in 0..{MAX_ACTION_NOISE:g}, got {self.action_noise}")
 
     @property
     def env_spec(self) -> str:
@@ -132,7 +137,7 @@ def _record_shard(
 ) -> Iterator[EpisodeDone]:
     if env is None:
         env = make_env(config.env_spec)
-        policy = make_policy(config.policy, env)
+        policy = make_policy(config.policy, env, config.action_noise)
     path = config.shard_paths()[shard]
     with TrajectoryWriter(path, dataset_meta(config, env, policy.name, dataset_id, shard)) as writer:
         for episode in config.episode_ids(shard):
@@ -176,7 +181,7 @@ def validate(config: CollectConfig):
     Returns the env and policy it built, for the first shard to reuse.
     """
     env = make_env(config.env_spec)
-    policy = make_policy(config.policy, env)
+    policy = make_policy(config.policy, env, config.action_noise)
     _check_output(config)
     return env, policy
 

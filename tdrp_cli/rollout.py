@@ -39,6 +39,30 @@ class RandomPolicy:
         return self.space.sample()
 
 
+class NoisyPolicy:
+    """Another policy's actions plus Gaussian noise (`std` in units of the action bounds'
+    half-width), clipped to the bounds, seeded per episode: demos that deviate and recover (as in
+    DART), so the data holds states beside the expert's path, such as pressed against a wall."""
+
+    def __init__(self, inner: Policy, env, std: float):
+        self.inner, self.std = inner, std
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.name = f"{inner.name}+noise{std:g}"
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self.inner.reset(seed)
+        self.rng = np.random.default_rng([seed, NOISE_STREAM])
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        action = np.asarray(self.inner.act(obs), np.float32)
+        noise = self.rng.normal(0.0, self.std, action.shape) * (self.high - self.low) / 2
+        return np.clip(action + noise, self.low, self.high).astype(np.float32)
+
+
+NOISE_STREAM = 7  # the noise's own stream of an episode's seed, apart from the policy's and the env's
+
+
 class TrainedPolicy:
     """A stable-baselines3 zip (PPO or SAC), acting deterministically (its mean action)."""
 
@@ -56,8 +80,14 @@ class TrainedPolicy:
         return action
 
 
-def make_policy(kind: str, env) -> Policy:
-    """`random`, `expert`, or a path to an SB3 (PPO or SAC) zip."""
+def make_policy(kind: str, env, action_noise: float = 0.0) -> Policy:
+    """`random`, `expert`, or a path to an SB3 (PPO or SAC) zip; with `action_noise`, that policy
+    with Gaussian noise on its actions (`NoisyPolicy`)."""
+    policy = _policy(kind, env)
+    return NoisyPolicy(policy, env, action_noise) if action_noise else policy
+
+
+def _policy(kind: str, env) -> Policy:
     if kind == "random":
         return RandomPolicy(env)
     if kind == "expert":

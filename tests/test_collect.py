@@ -164,3 +164,23 @@ def test_truncated_file_at_any_cut_recovers_complete_episodes(tiny_dataset, tmp_
         data = load_dataset(fixed)
         assert 0 < data.num_episodes <= full.num_episodes
         assert np.array_equal(data.obs, full.obs[: data.num_steps])
+
+
+def test_action_noise_makes_reproducible_demos_that_deviate_and_recover(tmp_path):
+    """`--action-noise` perturbs the expert's actions (seeded, clipped to the bounds), records the
+    noisy policy's name, and the expert still gets there; a bad value is one line, exit 2."""
+    env, common = "maze:medium?start=random", ["--policy", "expert", "--episodes", "4", "--seed", "3"]
+    paths = {name: tmp_path / f"{name}.mcap" for name in ("clean", "noisy", "again")}
+    assert run_tdrp("collect", env, *common, "-o", paths["clean"]).code == 0
+    for name in ("noisy", "again"):
+        result = run_tdrp("collect", env, *common, "--action-noise", "0.5", "-o", paths[name])
+        assert result.code == 0, result.stderr
+    clean, noisy, again = (load_dataset(p) for p in paths.values())
+    assert noisy.meta.policy == "expert+noise0.5" and clean.meta.policy == "expert"
+    assert np.array_equal(noisy.actions, again.actions) and np.array_equal(noisy.obs, again.obs)
+    first = min(clean.episode_lengths[0], noisy.episode_lengths[0])
+    assert not np.array_equal(clean.actions[:first], noisy.actions[:first])
+    assert np.abs(noisy.actions).max() <= 1.0 and noisy.episode_success.all()
+    bad = run_tdrp("collect", env, "--action-noise", "-1", "-o", tmp_path / "bad.mcap")
+    assert bad.code == 2 and "--action-noise must be in 0..2" in bad.error_line()
+    assert not (tmp_path / "bad.mcap").exists()

@@ -88,12 +88,16 @@ def collected(
     episodes: int = 10,
     seed: int = 0,
     max_steps: int | None = None,
+    action_noise: float = 0.0,
 ) -> Path:
     """The dataset this CollectConfig collects (root/data/<prefix>-<digest>.mcap), collected first
     unless it is there."""
     root = root.resolve()
-    config = CollectConfig(env, Path(), policy, episodes, seed, max_steps)
-    key = digest({k: v for k, v in asdict(config).items() if k not in ("output", "force")}, root)
+    config = CollectConfig(env, Path(), policy, episodes, seed, max_steps, action_noise=action_noise)
+    record = {k: v for k, v in asdict(config).items() if k not in ("output", "force")}
+    if not action_noise:  # as keys made before the option existed
+        del record["action_noise"]
+    key = digest(record, root)
     path = entry(root / "data", prefix, key, ".mcap")
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,13 @@ def collect_command(
     num_envs: Annotated[int, typer.Option(help="Worker processes, one shard each.")] = 1,
     seed: Annotated[int, typer.Option(help="Base seed; episode i is seeded from (seed, i).")] = 0,
     max_steps: Annotated[int | None, typer.Option(help="Episode time limit (default: the env's).")] = None,
+    action_noise: Annotated[
+        float,
+        typer.Option(
+            help="Gaussian noise on the policy's actions (std, in half-widths of the action bounds), so "
+            "demos deviate and recover and the data covers states beside the expert's path."
+        ),
+    ] = 0.0,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
@@ -38,6 +45,7 @@ def collect_command(
         max_steps=max_steps,
         num_envs=num_envs,
         force=force,
+        action_noise=action_noise,
     )
     steps = successes = done = 0
     bar, task, on_start = deferred_progress("collect", episodes, rate="", success="")
