@@ -3,9 +3,9 @@
 A squashed policy acts with tanh(u), u ~ N(mean, std). Nothing in SB3's PPO stops the mean from
 drifting far past tanh's saturation (measured on generated mazes: 60-90% of a rollout's actions at
 |a| = 1 in float32). There the action no longer changes with the mean, but the log-probability of
-the stored action, recovered as atanh of a clamped 1, does, by hundreds of nats per update: PPO's
-ratio exp(log p - log p_old) overflows float32 and the weights become NaN (three of ten squashed
-runs, at 210k-270k steps). SB3's own SAC avoids this by clipping the mean to [-2, 2] when it uses
+the stored action, recovered as atanh of a clamped 1, does, by up to 94 nats within one update
+(measured): PPO's ratio exp(log p - log p_old) overflows float32 and the weights become NaN (three
+of fourteen squashed bench runs, all with the learned reward, at 211k-272k steps). SB3's own SAC avoids this by clipping the mean to [-2, 2] when it uses
 gSDE (its `clip_mean`); this policy does the same for PPO.
 """
 
