@@ -5,8 +5,9 @@ drifting far past tanh's saturation (measured on generated mazes: 60-90% of a ro
 |a| = 1 in float32). There the action no longer changes with the mean, but the log-probability of
 the stored action, recovered as atanh of a clamped 1, does, by up to 94 nats within one update
 (measured): PPO's ratio exp(log p - log p_old) overflows float32 and the weights become NaN (three
-of fourteen squashed bench runs, all with the learned reward, at 211k-272k steps). SB3's own SAC avoids this by clipping the mean to [-2, 2] when it uses
-gSDE (its `clip_mean`); this policy does the same for PPO.
+of fourteen squashed bench runs, all with the learned reward, at 211k-272k steps). SB3's own SAC
+avoids this by clipping the mean to [-2, 2] when it uses gSDE (its `clip_mean`); this policy does
+the same for PPO.
 """
 
 from __future__ import annotations
