@@ -101,13 +101,17 @@ def reward_of(arm: str) -> str:
 ARM_LABELS = {arm: _REWARD_LABELS[reward_of(arm)] + FAMILY_LABELS[family_of(arm)] for arm in ARMS}
 
 
+# each family's `train` settings on top of the scale's PPO preset
+FAMILY_SETTINGS = {
+    "": {},
+    SQUASHED: {"squash": True, "clip_mean": 0.0},
+    NARROW: {"squash": True, "log_std_init": -1.0, "clip_mean": 0.0},
+    CLIPPED: {"squash": True, "log_std_init": -1.0, "clip_mean": SQUASHED_MEAN_CLIP},
+}
+
+
 def arm_learner(arm: str, scale: Scale) -> LearnerPreset:
-    family = family_of(arm)
-    if family == CLIPPED:
-        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0, clip_mean=SQUASHED_MEAN_CLIP)
-    if family == NARROW:
-        return scale.ppo.with_overrides(squash=True, log_std_init=-1.0, clip_mean=0.0)
-    return scale.ppo.with_overrides(squash=True, clip_mean=0.0) if family == SQUASHED else scale.ppo
+    return scale.ppo.with_overrides(**FAMILY_SETTINGS[family_of(arm)])
 
 
 @dataclass(frozen=True)
@@ -188,9 +192,7 @@ def arm_online(root: Path, seed: int, arm: str, scale: Scale) -> dict:
     """`train`'s online options of an arm: qrl updates on the layout's data beside the policy's."""
     if not arm.startswith(ONLINE):
         return {}
-    data = collected(
-        root, f"layout{seed}-expert", env_of(seed, scale, "random"), "expert", scale.expert_episodes, seed=0
-    )
+    data = training_data(root, seed, scale)
     return {"online": True, "online_options": {"method": "qrl", "data": [str(data)]}}
 
 

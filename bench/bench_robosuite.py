@@ -42,6 +42,7 @@ from bench.lib.cache import cache_root, collected, fitted, run_entry, trained  #
 from bench.lib.curves import at, on_grid  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
+from tdrp_cli.envs import parse_env_spec  # noqa: E402
 from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
@@ -130,9 +131,8 @@ def env_of(task: str, scale: Scale, dense: bool = False) -> str:
 
 def demos_of(root: Path, task: str, scale: Scale) -> Path:
     """The task's expert demos (recorded once, bench.lib.cache), from perturbed starts."""
-    env = env_of(task, scale)
-    env += ("&" if "?" in env else "?") + f"initialization_noise={scale.demo_noise}"
-    return collected(root, f"{task}-expert", env, "expert", scale.demos, seed=0)
+    env = parse_env_spec(env_of(task, scale)).with_options(initialization_noise=str(scale.demo_noise))
+    return collected(root, f"{task}-expert", str(env), "expert", scale.demos, seed=0)
 
 
 ENCODER_OF = {"model": "qrl", "model-tdrp": "tdrp"}  # the encoder method behind each reward-model arm

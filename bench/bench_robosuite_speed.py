@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from tdrp_cli.collect import CollectConfig, collect
-from tdrp_cli.envs import make_env
+from tdrp_cli.envs import make_env, parse_env_spec
 from tdrp_cli.rollout import RandomPolicy, episode_seed, rollout
 
 TASKS = ("Door", "Lift", "NutAssemblySquare", "Wipe", "TwoArmPegInHole")
@@ -40,13 +40,17 @@ clock = time.process_time
 
 
 def spec_of(task: str, steps: int, **options) -> str:
-    extra = "".join(f"&{k}={v}" for k, v in options.items())
-    return f"robosuite:{task}?max_steps={steps}{extra}"
+    return str(parse_env_spec(f"robosuite:{task}").with_options(max_steps=str(steps), **options))
 
 
 def robosuite_of(env):
     """The robosuite environment under tdrp's gym face."""
     return env.get_wrapper_attr("robosuite_env")
+
+
+def substeps_of(suite) -> int:
+    """Physics steps per control step, as robosuite's step loop counts them."""
+    return int(suite.control_timestep / suite.model_timestep)
 
 
 def once_per_control_step(env) -> None:
@@ -56,7 +60,7 @@ def once_per_control_step(env) -> None:
     step's end). Valid only for such observables (no delay, filter or corruption); the trial of
     setting 3b, used nowhere else."""
     suite = robosuite_of(env)
-    substeps = int(suite.control_timestep / suite.model_timestep)  # as robosuite's step loop
+    substeps = substeps_of(suite)
     every_substep = suite._update_observables
     count = 0
 
@@ -79,7 +83,7 @@ def observable_loop_cost(spec: str, steps: int = 2000) -> tuple[float, float, fl
     env = make_env(spec)
     env.reset(seed=0)
     suite = robosuite_of(env)
-    substeps = int(suite.control_timestep / suite.model_timestep)
+    substeps = substeps_of(suite)
     own = suite._update_observables
     start = clock()
     for _ in range(200):
@@ -129,7 +133,7 @@ def physics_alone(spec: str, steps: int) -> float:
     env.reset(seed=0)
     suite = robosuite_of(env)
     model, data = suite.sim.model._model, suite.sim.data._data
-    substeps = round(suite.control_timestep / suite.model_timestep)
+    substeps = substeps_of(suite)
     start = clock()
     for _ in range(steps * substeps):
         mujoco.mj_step(model, data)
@@ -143,7 +147,7 @@ def bench_task(task: str, episode_steps: int, episodes: int, rounds: int, tmp: P
     base = "robosuite's defaults"
     variants = {
         base: lambda: episodes_of(spec, episodes),
-        "lite_physics off": lambda: episodes_of(spec_of(task, episode_steps, lite_physics=False), episodes),
+        "lite_physics off": lambda: episodes_of(spec_of(task, episode_steps, lite_physics="False"), episodes),
         "observables once per step": lambda: episodes_of(spec, episodes, once_per_control_step),
     }
     out = tmp / f"{task}.mcap"
