@@ -310,7 +310,11 @@ class ShardDecoder:
             self._add_channel(channel)
         for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
             stream.seek(index.chunk_start_offset + RECORD_PREFIX)
-            yield from self._chunk(_decompress(Chunk.read(ReadDataStream(stream)), self.path))
+            try:
+                chunk = Chunk.read(ReadDataStream(stream))
+            except (OverflowError, MemoryError):  # a damaged length field asks for more than any file holds
+                raise self._fail(f"damaged chunk at byte {index.chunk_start_offset}") from None
+            yield from self._chunk(_decompress(chunk, self.path))
 
     def _sequential(self, stream) -> Iterator[np.ndarray | EpisodeSummary]:
         """Any file, record by record; one without its footer is truncated."""
