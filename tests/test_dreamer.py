@@ -15,7 +15,7 @@ from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.encoder import fit
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer, fit_encoder, split_episodes
 from tdrp_cli.encoder.io import load_encoder
-from tdrp_cli.encoder.objectives.dreamer import CLASSES, GROUPS, DreamerObjective, Windows
+from tdrp_cli.encoder.objectives.dreamer import CLASSES, GROUPS, DreamerObjective
 from tdrp_cli.errors import OptionError
 
 TINY = {"method": "dreamer", "dim": 8, "hidden": (32, 32), "batch": 4, "seed": 1}
@@ -86,18 +86,6 @@ def test_phi_of_a_state_ignores_what_came_before(tiny_train):
             alone = encoder(episode[t : t + 1])
             assert torch.allclose(alone[0], in_order[t], rtol=0, atol=1e-6)
             assert torch.allclose(alone[0], reversed_[t], rtol=0, atol=1e-6)
-
-
-def test_windows_stay_inside_episodes_and_short_episodes_give_one(tiny_train):
-    sizes = np.array([3, 70, 64])
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    data = EpisodeStates(np.zeros((sizes.sum(), 2), np.float32), starts, sizes, np.arange(3))
-    windows = Windows(data, 64)
-    assert len(windows) == 1 + 7 + 1
-    rows, valid = windows.rows(torch.arange(len(windows)))
-    assert rows.shape == (9, 64) and valid[0].sum() == 3 and valid[1:].all()
-    end = torch.from_numpy(data.episode_end())
-    assert bool((rows[valid] < end[rows[:, :1]].expand_as(rows)[valid]).all())
 
 
 def test_torchrun_is_refused(monkeypatch, tiny_train):

@@ -13,6 +13,7 @@ from PIL import Image
 from reference_loss import reference_loss
 
 from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.encoder.episodes import Windows
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import load_encoder
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
@@ -235,3 +236,20 @@ def test_fit_encoder_never_overwrites(tmp_path, tiny_dataset, encoder_file):
 def test_eval_needs_a_maze_for_ground_truth(encoder_file, tiny_dataset):
     result = run_tdrp("eval-encoder", encoder_file, tiny_dataset, "--env", "gym:CartPole-v1")
     assert result.code == 2 and "need a maze" in result.error_line()
+
+
+@pytest.mark.parametrize("trim", [False, True])
+def test_windows_stay_inside_episodes_and_a_short_episode_gives_one_padded(trim):
+    sizes = np.array([3, 16, 20], np.int64)
+    starts = np.array([0, 3, 19], np.int64)
+    data = EpisodeStates(np.zeros((int(sizes.sum()), 2), np.float32), starts, sizes, np.arange(3))
+    windows = Windows(data, 16, trim=trim)
+    assert len(windows) == 1 + 1 + 5  # the short episode once, whole; then every start that fits
+    rows, valid = windows.rows(torch.arange(len(windows)))
+    assert rows.shape == (7, 16) and valid[0].sum() == 3 and valid[1:].all()
+    assert rows[0, :3].tolist() == [0, 1, 2] and (rows[0, 3:] == 0).all()  # padding repeats the first state
+    assert rows[1].tolist() == list(range(3, 19)) and rows[-1, -1] == 38
+    episode = np.searchsorted(starts, rows.numpy(), side="right") - 1
+    assert (episode == episode[:, :1]).all()  # no window crosses an episode's end
+    short, valid = windows.rows(torch.tensor([0]))
+    assert short.shape == ((1, 3) if trim else (1, 16)) and valid.all() == trim

@@ -13,6 +13,7 @@ import torch
 from conftest import SHIPPED, run_tdrp
 
 from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.encoder.episodes import Windows
 from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, Trainer, fit_encoder, split_episodes
 from tdrp_cli.encoder.io import load_encoder
 from tdrp_cli.encoder.objectives import mlr
@@ -83,20 +84,14 @@ def test_loss_falls_and_the_heads_and_momentum_encoder_learn(tiny_train):
     assert not any(p.requires_grad for p in objective.target_encoder.parameters())
 
 
-def test_windows_stay_inside_episodes_and_short_ones_are_padded():
+def test_the_padding_of_a_short_window_is_neither_read_nor_masked():
     rng = np.random.default_rng(0)
     sizes = np.array([3, 16, 20], np.int64)
     states = rng.standard_normal((int(sizes.sum()), 4)).astype(np.float32)
     starts = np.array([0, 3, 19], np.int64)
     data = EpisodeStates(states, starts, sizes, np.arange(3), np.ones(3, bool))
-    windows = mlr.Windows(data, 16)
-    assert len(windows) == 1 + 1 + 5  # the short episode once, whole; then every start that fits
-    rows, valid = windows.rows(torch.arange(len(windows)))
-    assert rows[0, :3].tolist() == [0, 1, 2] and valid[0].sum() == 3
-    assert valid[1:].all() and rows[1].tolist() == list(range(3, 19)) and rows[-1, -1] == 38
-    episode = np.searchsorted(starts, rows.numpy(), side="right") - 1
-    assert (episode == episode[:, :1]).all()  # no window crosses an episode's end
-
+    rows, valid = Windows(data, 16).rows(torch.arange(7))
+    assert valid[0].sum() == 3 and valid[1:].all()
     encoder = Trainer(FitConfig(**SMALL, epochs=1, batch=7), data, None).encoder
     objective = mlr.MlrObjective(encoder, 7, data)
     elsewhere = torch.where(valid, rows, 30)  # what the padding holds must not matter

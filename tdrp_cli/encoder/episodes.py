@@ -1,7 +1,8 @@
 """Logged episodes packed for training: s_0..s_T of each, concatenated, and what the sampled
-objectives (qrl, vae, contrastive) draw from them: uniform batches of states, the states that
-have a successor, and the size of one logged transition. The logged actions ride along, row for
-row, where the data has them (mlr and dreamer read them)."""
+objectives draw from them: uniform batches of states (qrl, vae, contrastive), the states that
+have a successor, the size of one logged transition, and windows of consecutive states (mlr,
+dreamer). The logged actions ride along, row for row, where the data has them (mlr and dreamer
+read them)."""
 
 from __future__ import annotations
 
@@ -69,6 +70,36 @@ class EpisodeStates:
         (from `transition_starts`, which must not be empty)."""
         moves = self.states[starts + 1] - self.states[starts]
         return torch.from_numpy(moves.std(axis=0)).float()
+
+
+class Windows:
+    """Every window of at most `length` consecutive states inside one episode: its first state
+    (index in the concatenated states) and its length (`length`, or the whole episode if shorter),
+    so short episodes neither fail a fit nor drop out of it.
+
+    `rows` pads a batch to `length` (`trim=False`: a model with one position per step, as mlr's
+    positional table) or to the batch's longest window (`trim=True`: a recurrent model, as
+    dreamer's, which need not run the padding)."""
+
+    def __init__(self, data: EpisodeStates, length: int, trim: bool = False):
+        lengths = np.minimum(data.sizes, length)
+        counts = data.sizes - lengths + 1
+        episode = np.repeat(np.arange(len(data)), counts)
+        offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+        self.starts = torch.from_numpy(data.starts[episode] + offset)
+        self.lengths = torch.from_numpy(lengths[episode])
+        self.length, self.trim = length, trim
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def rows(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, L) state indices of the windows `index` and whether each step holds a state (the
+        padding, after a window's last state, repeats its first and is marked False)."""
+        width = int(self.lengths[index].max()) if self.trim else self.length
+        position = torch.arange(width)
+        valid = position < self.lengths[index, None]
+        return self.starts[index, None] + position * valid, valid
 
 
 def uniform_batches(

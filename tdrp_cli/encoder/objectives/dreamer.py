@@ -60,7 +60,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tdrp_cli.encoder.episodes import EpisodeStates
+from tdrp_cli.encoder.episodes import EpisodeStates, Windows
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import DatasetError
 
@@ -89,31 +89,6 @@ def head(width: int, out: int, layers: int = 1) -> nn.Sequential:
     """`layers` Linear + LayerNorm + SiLU blocks of HIDDEN units, then a Linear to `out`."""
     blocks = [m for i in range(layers) for m in _block(width if i == 0 else HIDDEN, HIDDEN)]
     return nn.Sequential(*blocks, nn.Linear(HIDDEN if layers else width, out))
-
-
-class Windows:
-    """Every window of at most `length` consecutive states inside one episode: its first state
-    (index in the concatenated states) and its length (`length`, or the whole episode if shorter)."""
-
-    def __init__(self, data: EpisodeStates, length: int):
-        lengths = np.minimum(data.sizes, length)
-        counts = data.sizes - lengths + 1
-        episode = np.repeat(np.arange(len(data)), counts)
-        offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        self.starts = torch.from_numpy(data.starts[episode] + offset)
-        self.lengths = torch.from_numpy(lengths[episode])
-        self.length = length
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
-    def rows(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, L) state indices of the windows `index` and whether each step holds a state (the
-        padding, after the window's last state, repeats its first and is marked False); L is the
-        longest of these windows."""
-        position = torch.arange(int(self.lengths[index].max()))
-        valid = position < self.lengths[index, None]
-        return self.starts[index, None] + position * valid, valid
 
 
 class Categorical:
@@ -165,7 +140,7 @@ class DreamerObjective:
             raise DatasetError("--method dreamer needs at least one episode")
         self.states = torch.from_numpy(train.states)
         self.actions = self._actions(train)
-        self.windows = Windows(train, self.length)
+        self.windows = Windows(train, self.length, trim=True)
         self.steps = max(1, int(np.ceil(len(train.states) / (self.batch * self.length))))
 
     def _actions(self, data: EpisodeStates) -> torch.Tensor | None:
@@ -245,7 +220,11 @@ class DreamerObjective:
     def parts(self, encoder: Encoder, val: EpisodeStates) -> dict[str, float]:
         """Mean loss and terms per step on a fixed sample of `val`'s windows (VALIDATION_BATCHES
         batches, fixed sampling noise): comparable across epochs."""
-        windows, states, actions = Windows(val, self.length), torch.from_numpy(val.states), self._actions(val)
+        windows, states, actions = (
+            Windows(val, self.length, trim=True),
+            torch.from_numpy(val.states),
+            self._actions(val),
+        )
         rng = np.random.default_rng(0)
         sums: dict[str, float] = {}
         count = 0

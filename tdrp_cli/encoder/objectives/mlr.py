@@ -67,7 +67,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tdrp_cli.encoder.episodes import EpisodeStates, uniform_batches
+from tdrp_cli.encoder.episodes import EpisodeStates, Windows, uniform_batches
 from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import DatasetError
 
@@ -82,30 +82,6 @@ LAYERS = 2
 HEADS = 4
 WIDTH_PER_DIM = 2  # the transformer's width, in multiples of phi's dimension
 VALIDATION_BATCHES = 4
-
-
-class Windows:
-    """Every window of at most `window` consecutive states inside one episode: a start (index in
-    the concatenated states) and a length (the window, or the whole episode if shorter)."""
-
-    def __init__(self, data: EpisodeStates, window: int):
-        lengths = np.minimum(data.sizes, window)
-        counts = data.sizes - lengths + 1
-        episode = np.repeat(np.arange(len(data)), counts)
-        offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        self.starts = torch.from_numpy(data.starts[episode] + offset)
-        self.lengths = torch.from_numpy(lengths[episode])
-        self.window = window
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
-    def rows(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, window) state indices of the windows `index` and whether each position holds a
-        state (padding repeats the window's first state and is marked False)."""
-        position = torch.arange(self.window)
-        valid = position < self.lengths[index, None]
-        return self.starts[index, None] + position * valid, valid
 
 
 def _interleave(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
