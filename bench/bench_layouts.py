@@ -70,15 +70,22 @@ FAMILIES = ("", SQUASHED, NARROW, CLIPPED)
 # and the qrl reward updated online on the layout's data and the policy's episodes (`train --online
 # --online-method qrl`): the paper's answer to a false minimum the policy finds, in the narrow family only
 ONLINE = "qrl-online"
-ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW, ONLINE + CLIPPED)
+# and the qrl reward with the encoder fitted on the demos plus random play (`collect --policy random`
+# from random starts, Scale.play_episodes): the policies of the qrl arm stall in the start cell's
+# corners, where the demos never go and the distance dips (the start climb, bench/LAYOUTS.md); play
+# bumps into every wall, so its transitions tie the corners to their neighbours. The goals stay the
+# demos' successful final states. Clipped family only.
+PLAY = "qrl-play"
+ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW, ONLINE + CLIPPED, PLAY + CLIPPED)
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
-DEFAULT_ARMS = (*REWARDS, *(r + CLIPPED for r in REWARDS), ONLINE + CLIPPED)
+DEFAULT_ARMS = (*REWARDS, *(r + CLIPPED for r in REWARDS), ONLINE + CLIPPED, PLAY + CLIPPED)
 _REWARD_LABELS = {
     "raw": "raw PPO",
     "qrl": "default reward model (qrl)",
     "true": "true shortest path",
     ONLINE: "qrl, updated online",
+    PLAY: "qrl on demos and random play",
 }
 FAMILY_LABELS = {
     "": "",
@@ -93,7 +100,7 @@ def family_of(arm: str) -> str:
 
 
 def reward_of(arm: str) -> str:
-    """The reward of an arm: raw, qrl, true or qrl-online."""
+    """The reward of an arm: raw, qrl, true, qrl-online or qrl-play."""
     family = family_of(arm)
     return arm[: -len(family)] if family else arm
 
@@ -120,6 +127,7 @@ class Scale:
     size: str = ""  # extra generator options, e.g. "&rows=11&cols=11"; "": the defaults (9 x 9)
     expert_episodes: int = 200  # the shipped protocol (datasets/README.md)
     held_out: int = 50
+    play_episodes: int = 200  # random-policy episodes from random starts, beside the demos (the qrl-play arm)
     steps: int = 300_000
     evaluations: int = 20
     fit_epochs: int | None = None
@@ -131,6 +139,7 @@ class Scale:
             layouts=LAYOUT_SEEDS[:2],
             expert_episodes=6,
             held_out=3,
+            play_episodes=2,
             steps=2048,
             evaluations=2,
             fit_epochs=2,
@@ -158,6 +167,12 @@ def layout_data(root: Path, seed: int, scale: Scale):
     return load_dataset(training_data(root, seed, scale)), load_dataset(held)
 
 
+def play_data(root: Path, seed: int, scale: Scale) -> Path:
+    """Random play on a layout: `collect --policy random` from random starts (recorded once)."""
+    env = env_of(seed, scale, "random")
+    return collected(root, f"layout{seed}-play", env, "random", scale.play_episodes, seed=2000)
+
+
 METHODS = ("qrl", "tdrp")  # the default encoder and the paper's loss
 
 
@@ -166,8 +181,17 @@ def encoder_of(root: Path, seed: int, data, scale: Scale, method: str):
     return fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
 
 
+def play_encoder_of(root: Path, seed: int, scale: Scale):
+    """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once."""
+    data = load_dataset([training_data(root, seed, scale), play_data(root, seed, scale)])
+    return fitted(root, f"layout{seed}-{PLAY}", data, FitConfig(method="qrl", step=25, epochs=scale.fit_epochs))
+
+
 # the distance figures whose rank correlation with the qrl arms' success the report gives
-PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_spearman_goal")
+PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_start_climb", "qrl_spearman_goal")
+# the figures every distance row must have (a row without one is made again, from the cached encoders)
+PLAY_PREDICTORS = ("qrl_play_descent", "qrl_play_start_climb", "qrl_play_spearman_goal")
+DISTANCE_KEYS = (*PREDICTORS, *PLAY_PREDICTORS)
 
 
 def distance_row(root: Path, seed: int, scale: Scale) -> dict:
@@ -182,9 +206,18 @@ def distance_row(root: Path, seed: int, scale: Scale) -> dict:
             f"{method}_descent": report["encoder_descent"],
             f"{method}_goal_set_descent": report["encoder_goal_set_descent"],
             f"{method}_start_progress": report["encoder_start_progress"],
+            f"{method}_start_climb": report["encoder_start_climb"],
             f"{method}_fit_seconds": seconds,
         }
         row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
+    encoder, seconds = play_encoder_of(root, seed, scale)
+    report = evaluate(encoder, held, layout)  # the goal set from the demos, as the arm's reward has it
+    row |= {
+        "qrl_play_spearman_goal": report["encoder_truth_spearman_goal"],
+        "qrl_play_descent": report["encoder_descent"],
+        "qrl_play_start_climb": report["encoder_start_climb"],
+        "qrl_play_fit_seconds": seconds,
+    }
     return row
 
 
@@ -204,7 +237,7 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
-    encoder, _ = encoder_of(root, seed, data, scale, "qrl")
+    encoder, _ = play_encoder_of(root, seed, scale) if arm == PLAY else encoder_of(root, seed, data, scale, "qrl")
     return reward_model(encoder, data, "paper", env)
 
 
@@ -286,12 +319,17 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         f"sparse reward, {scale.steps:,} env steps; success over the last 100 training episodes at the end, the best "
         f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes.",
         "",
+        "Climb from the start (`eval-encoder`'s start climb): how high, in units of the start's distance, the "
+        "distance to the goal set must rise to get from the minimum that steepest descent from the start ends in "
+        "to the goal, by the lowest pass; 0 when descent from the start reaches the goal. Play: qrl fitted on the "
+        f"demos plus {scale.play_episodes} random-policy episodes from random starts (`collect --policy random`), "
+        "the goal set still the demos'.",
+        "",
         "## Per layout",
         "",
-        "| layout | path / line | qrl Spearman | qrl descent | tdrp descent | x-y descent | "
-        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms)
-        + " |",
-        "|---" * (6 + len(arms)) + "|",
+        "| layout | path / line | qrl Spearman | qrl descent | qrl climb from the start | qrl + play: descent / climb "
+        "| tdrp descent | x-y descent | " + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms) + " |",
+        "|---" * (8 + len(arms)) + "|",
     ]
     for d in distances:
         cells = []
@@ -306,14 +344,26 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
             )
         text.append(
             f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "
+            f"{d['qrl_start_climb']:.2f} | {d['qrl_play_descent']:.2f} / {d['qrl_play_start_climb']:.2f} | "
             f"{d['tdrp_descent']:.2f} | {d['xy_descent']:.2f} | " + " | ".join(cells) + " |"
         )
     text += ["", "## Distribution over layouts", ""]
-    for key, label in (("qrl_descent", "qrl descent"), ("tdrp_descent", "tdrp descent"), ("xy_descent", "x-y descent")):
+    for key, label in (
+        ("qrl_descent", "qrl descent"),
+        ("qrl_play_descent", "qrl + play descent"),
+        ("tdrp_descent", "tdrp descent"),
+        ("xy_descent", "x-y descent"),
+    ):
         values = [d[key] for d in distances]
         text.append(
             f"- {label}: median {np.median(values):.2f}, worst {min(values):.2f}, >= 0.9 on "
             f"{sum(v >= 0.9 for v in values)} of {len(values)}"
+        )
+    for key, label in (("qrl_start_climb", "qrl climb from the start"), ("qrl_play_start_climb", "qrl + play climb")):
+        values = [d[key] for d in distances]
+        text.append(
+            f"- {label}: median {np.median(values):.3f}, worst {max(values):.3f}, below 0.01 on "
+            f"{sum(v < 0.01 for v in values)} of {len(values)}"
         )
     text += _outcomes(distances, shaping)
     png = out.parent / "results" / "layouts-grid.png"
@@ -405,9 +455,11 @@ def _predictions(distances: list, shaping: list) -> list[str]:
     """How well each distance figure predicts the learned-reward arms' success: its rank
     correlation over layouts, with the deterministic and with the training success."""
     text = []
-    for arm in (r + family for family in FAMILIES for r in ("qrl", ONLINE)):
+    for arm in (*(r + family for family in FAMILIES for r in ("qrl", ONLINE)), PLAY + CLIPPED):
         if arm not in ARMS:
             continue
+        # an arm is judged by the figures of its own encoder (the online arm starts from qrl's)
+        figures = PLAY_PREDICTORS if arm.startswith(PLAY) else PREDICTORS
         for name, key in (("best.zip evaluated", "evaluated"), ("last-100-episode", "final")):
             success = _per_layout(distances, shaping, arm, key)
             ok = ~np.isnan(success)
@@ -422,7 +474,7 @@ def _predictions(distances: list, shaping: list) -> list[str]:
             if np.ptp(success[ok]) == 0:
                 text.append(f"- undefined: the arm's success is {success[ok][0]:.0%} on every layout run")
                 continue
-            for figure in PREDICTORS:
+            for figure in figures:
                 figure_values = np.array([d[figure] for d in distances])[ok]
                 text.append(f"- {figure}: {spearman(figure_values, success[ok]):.2f}")
     return text
@@ -449,6 +501,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl" + NARROW: ("s", "cyan"),
         "true" + NARROW: ("^", "yellowgreen"),
         ONLINE + CLIPPED: ("D", "springgreen"),
+        PLAY + CLIPPED: ("X", "red"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),
@@ -492,7 +545,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
         "where each arm's best policy ended its evaluation episodes (filled: success): raw PPO white circle, "
         "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
-        "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond",
+        "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
+        "qrl on demos and random play (clipped) red cross",
         fontsize=9,
     )
     fig.tight_layout()
@@ -536,7 +590,7 @@ def main() -> None:
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
         # a row from before a figure was added is made again (from the cached encoders: seconds)
-        stale = {r["layout"] for r in rows["distance"] if not set(PREDICTORS) <= set(r)}
+        stale = {r["layout"] for r in rows["distance"] if not set(DISTANCE_KEYS) <= set(r)}
         rows["distance"] = [r for r in rows["distance"] if r["layout"] not in stale]
         done = {r["layout"] for r in rows["distance"]}
         for seed in chosen:

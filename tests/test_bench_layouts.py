@@ -1,5 +1,5 @@
 """`bench_layouts` in miniature: generated layouts, their data, both encoders' ground-truth figures,
-PPO with the three rewards (plain, squashed with a clipped mean, online), the report and its landscapes;
+PPO with every default arm (the three rewards plain and clipped, online, demos + play), the report and its landscapes;
 a second run reuses everything."""
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     text = (tmp_path / "LAYOUTS.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| 900")]
     assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
-    assert all(row.count("%") == 21 for row in rows), rows  # end / best / eval of the seven default arms each
+    assert all(row.count("%") == 24 for row in rows), rows  # end / best / eval of the eight default arms each
+    assert "qrl + play climb" in text
     assert "Rank correlation" in text and "solved (>= 50%)" in text
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")

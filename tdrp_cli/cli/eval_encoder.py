@@ -20,6 +20,7 @@ ROWS = [
     ("truth_spearman_moving", "  to the goal set, random velocities"),
     ("goal_set_descent", "  descent on it reaches the goal"),
     ("start_progress", "  of the path, descent on it from the start"),
+    ("start_climb", "  climb out of the start's basin (0: none)"),
 ]
 
 

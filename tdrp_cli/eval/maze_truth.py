@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from tdrp_cli.envs.maze import CELL_SIZE, MazeLayout
 from tdrp_cli.errors import EnvSpecError
@@ -113,10 +113,48 @@ class FreeSpaceGrid:
         end = self.descend(values)[start]
         return float(1.0 - self.geodesic[end] / self.geodesic[start])
 
+    def near_goal(self, radius: float = 0.5 * CELL_SIZE) -> np.ndarray:
+        """(M,) whether each point is within `radius` of the goal."""
+        return np.linalg.norm(self.xy - self.goal_xy, axis=1) <= radius
+
     def descent_fraction(self, values: np.ndarray, radius: float = 0.5 * CELL_SIZE) -> float:
         """Fraction of points whose steepest descent ends within `radius` of the goal."""
-        end = self.descend(values)
-        return float(np.mean(np.linalg.norm(self.xy[end] - self.goal_xy, axis=1) <= radius))
+        return float(np.mean(self.near_goal(radius)[self.descend(values)]))
+
+    def lowest_pass(self, values: np.ndarray, source: int, radius: float = 0.5 * CELL_SIZE) -> float:
+        """The lowest `values` a walk from point `source` to the goal must rise to: over every
+        path, the highest value on it, least (the saddle between the source's basin and the goal)."""
+        edges = self.neighbours >= 0
+        rows = np.repeat(np.arange(len(values)), edges.sum(axis=1))
+        cols = self.neighbours[edges]
+        levels = np.unique(values[values >= values[source]])
+        goal = self.near_goal(radius)
+        low, high = 0, len(levels) - 1
+        while low < high:  # the least level at which source and goal share a component
+            mid = (low + high) // 2
+            below = values <= levels[mid]
+            keep = below[rows] & below[cols]
+            graph = coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), (len(values),) * 2)
+            _, label = connected_components(graph, directed=False)
+            if np.any(goal & below & (label == label[source])):
+                high = mid
+            else:
+                low = mid + 1
+        return float(levels[low])
+
+    def climb_from(self, values: np.ndarray, start_xy: np.ndarray) -> float:
+        """How far a policy that follows `values` downhill from the point nearest `start_xy` must
+        climb to reach the goal, in units of the value at the start: (the lowest pass from the
+        basin steepest descent ends in, to the goal, minus that basin's floor) / value at the start.
+        0: descent from the start reaches the goal. The shaped reward is lambda times the distance,
+        lambda scaled by the start's distance, so this is the height of the false minimum's rim in
+        the reward PPO sees: where it is large the policy stalls in the basin (measured over the
+        generated layouts, bench/LAYOUTS.md)."""
+        start = int(np.argmin(np.linalg.norm(self.xy - start_xy, axis=1)))
+        floor = int(self.descend(values)[start])
+        if self.near_goal()[floor]:
+            return 0.0
+        return float((self.lowest_pass(values, floor) - values[floor]) / max(values[start], 1e-12))
 
 
 def maze_observations(

@@ -44,6 +44,7 @@ class MazeTruth:
     spearman_goal: float  # distance to the goal at rest, zero velocity
     descent: float  # steepest descent on the distance to the goal at rest reaches the goal
     start_progress: float  # share of the true path covered by descent on the distance to the goal set from the start
+    start_climb: float  # rise out of the basin descent from the start ends in, over the start's distance
     distance_still: np.ndarray  # (M,) distance to the goal set at zero velocity, for pictures
     distance_goal: np.ndarray  # (M,) distance to the goal at rest, at zero velocity
 
@@ -92,7 +93,7 @@ def maze_truth(
     DISTRACTOR_DRAWS draws (the Spearman figures and the pictures use the first)."""
     names = data.meta.obs_names
     draws = DISTRACTOR_DRAWS if any(n.startswith("distractor[") for n in names) else 1
-    set_descents, goal_descents, progress = [], [], []
+    set_descents, goal_descents, progress, climbs = [], [], [], []
     starts = [grid.layout.cell_center(cell) for cell in grid.layout.start_cells]
     for draw in range(draws):
         still = maze_observations(names, grid.xy, np.zeros_like(grid.xy), grid.goal_xy, rng)
@@ -103,6 +104,7 @@ def maze_truth(
         set_descents.append(grid.descent_fraction(to_set))
         goal_descents.append(grid.descent_fraction(to_goal))
         progress.append(np.mean([grid.progress_from(to_set, start) for start in starts]))
+        climbs.append(np.mean([grid.climb_from(to_set, start) for start in starts]))
         if draw == 0:
             dist_still, dist_goal = to_set, to_goal
     velocities = data.obs[rng.integers(data.num_steps, size=len(grid.xy))][:, velocity_columns(names)]
@@ -115,6 +117,7 @@ def maze_truth(
         spearman(dist_goal, grid.geodesic),
         float(np.mean(goal_descents)),
         float(np.mean(progress)),
+        float(np.mean(climbs)),
         dist_still,
         dist_goal,
     )
@@ -143,6 +146,7 @@ def evaluate(
             report[f"{name}_truth_spearman_goal"] = truth.spearman_goal
             report[f"{name}_descent"] = truth.descent
             report[f"{name}_start_progress"] = truth.start_progress
+            report[f"{name}_start_climb"] = truth.start_climb
     if grid is not None:
         report["xy_descent"] = grid.descent_fraction(np.linalg.norm(grid.xy - grid.goal_xy, axis=1))
         report["true_descent"] = grid.descent_fraction(grid.geodesic)
