@@ -221,11 +221,12 @@ def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
     return result
 
 
-def _finished(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
-    """The run `runs_part` makes of this arm and seed, if it has finished (nothing is trained)."""
+def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
+    """The run `runs_part` makes of this arm and seed, finished or still under way (it has a
+    curve), or None; nothing is trained."""
     config = run_config(task, arm, seed, scale, root)
     run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **config)
-    return run if run.is_finished() else None
+    return run if run.is_finished() or (run.curve.is_file() and len(run.read_curve()["timesteps"])) else None
 
 
 def _prefix(task: str, arm: Arm, seed: int) -> str:
@@ -238,8 +239,13 @@ def first_at(curve: dict, level: float) -> float:
     return float(curve["timesteps"][hit[0]]) if len(hit) else float("nan")
 
 
-def _steps(values: list[float]) -> str:
-    return " / ".join("never" if np.isnan(v) else f"{v / 1000:.0f}k" for v in values)
+def _steps(values: list[float], reached: list[float]) -> str:
+    """Env steps of each seed (first_at), "never" for a finished run that never got there and
+    "not by Nk" for one still under way."""
+    return " / ".join(
+        (f"{v / 1000:.0f}k" if not np.isnan(v) else "never" if r == float("inf") else f"not by {r / 1000:.0f}k")
+        for v, r in zip(values, reached, strict=True)
+    )
 
 
 def _rates(values: list[float]) -> str:
@@ -253,32 +259,39 @@ def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[lis
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
     for arm in (a for a in arms if scale.seeds_of(task, a)):
-        runs = [_finished(root, task, arm, s, scale, models) for s in range(scale.seeds_of(task, arm))]
+        runs = [_started(root, task, arm, s, scale, models) for s in range(scale.seeds_of(task, arm))]
         runs = [r for r in runs if r is not None]
         if not runs:
             lines.append(f"| {arm.label} | " + " | ".join("not run yet" for _ in range(len(marks) + 5)) + " |")
             continue
+        # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
+        finished = [r for r in runs if r.is_finished()]
         data = [r.read_curve() for r in runs]
-        summaries = [json.loads(r.summary.read_text()) for r in runs]
-        evals = [evaluations(root, task, r, scale) for r in runs]
+        reached = [
+            float("inf") if r.is_finished() else float(c["timesteps"][-1]) for r, c in zip(runs, data, strict=True)
+        ]
+        summaries = [json.loads(r.summary.read_text()) for r in finished]
+        evals = [evaluations(root, task, r, scale) for r in finished]
         speed = [s["timesteps"] / max(s["seconds"], 1e-9) for s in summaries]
-        learner = scale.sac if arm.algo == "sac" else scale.ppo
-        updates = (
-            [
-                max(s["timesteps"] - learner.learning_starts, 0)
-                * learner.gradient_steps
-                / learner.train_freq
-                / max(s["seconds"], 1e-9)
-                for s in summaries
-            ]
-            if arm.algo == "sac"
-            else None
+        sac = scale.sac
+        updates = [  # SAC's gradient steps per second (PPO's updates are not per env step)
+            max(s["timesteps"] - sac.learning_starts, 0) * sac.gradient_steps / sac.train_freq / max(s["seconds"], 1e-9)
+            for s in summaries
+        ]
+        cells = [_rates([at(c, m) for c in data]) if min(reached) >= m else "not reached yet" for m in marks]
+        cells += [_steps([first_at(c, level) for c in data], reached) for level in (0, 0.5)]
+        cells += (
+            [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]
+            if evals
+            else ["after the run", "after the run"]
         )
-        cells = [_rates([at(c, m) for c in data]) for m in marks]
-        cells += [_steps([first_at(c, 0) for c in data]), _steps([first_at(c, 0.5) for c in data])]
-        cells += [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]
-        cells.append(f"{np.mean(speed):.0f}" + (f" / {np.mean(updates):.0f}" if updates else ""))
-        lines.append(f"| {arm.label} ({len(runs)} seed{'s' if len(runs) > 1 else ''}) | " + " | ".join(cells) + " |")
+        cells.append(
+            (f"{np.mean(speed):.0f}" + (f" / {np.mean(updates):.0f}" if arm.algo == "sac" else "")) if speed else "-"
+        )
+        under_way = [f"{at_ / 1000:.0f}k" for at_ in reached if at_ != float("inf")]
+        count = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
+        status = f"; under way, at {', '.join(under_way)}" if under_way else ""
+        lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
         curves.append((arm.label, data))
     head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), "first success", "to 50%", "eval best", "eval final"])
     table = [
@@ -293,9 +306,12 @@ def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, data in curves:
         grid, ys = on_grid(data, scale.steps_of(task))
-        ax.plot(grid, ys.mean(0), label=f"{label} ({len(data)})")
+        ys[grid[None, :] > np.array([c["timesteps"][-1] for c in data])[:, None]] = np.nan  # a run under way ends
+        alive = ~np.isnan(ys).all(axis=0)
+        grid, ys = grid[alive], ys[:, alive]
+        ax.plot(grid, np.nanmean(ys, 0), label=f"{label} ({len(data)})")
         if len(data) > 1:
-            ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
+            ax.fill_between(grid, np.nanmin(ys, 0), np.nanmax(ys, 0), alpha=0.15)
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (last 100 training episodes)")
     ax.set_title(
@@ -315,7 +331,9 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "# robosuite: the reward model against the sparse and the hand-written reward",
         "",
         f"Written by `{command}` on {stamp}, on {platform.machine()} with 2 cores and no GPU, from the runs "
-        f"finished in the cache. Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
+        "in the cache (a run still under way is marked, with the env steps it has reached). Versions: "
+        + ", ".join(f"{k} {v}" for k, v in versions().items())
+        + ".",
         "",
         f"Protocol: {scale.demos} scripted-expert demonstrations per task (`collect --policy expert`) from perturbed "
         f"starts (`initialization_noise={scale.demo_noise}`: the robot's initial joints, in radians), the default "

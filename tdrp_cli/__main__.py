@@ -1,3 +1,3 @@
-from tdrp_cli.cli.app import main
+from tdrp_cli.cli.entry import main
 
 main()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+ERROR_PREFIX = "tdrp: error: "  # the one line a failed command prints on stderr begins so
+
 
 class TdrpError(Exception):
     """Base of every error a user can cause with bad input; never a bug in tdrp itself."""

@@ -6,13 +6,20 @@ sets it, the loop stops between two steps, and whatever is saved after that (the
 footer, train's checkpoint) is written with the flag still held, so a second Ctrl-C cannot cut the
 save in half. Elsewhere SIGINT raises KeyboardInterrupt and SIGTERM its twin `Terminated`, once, so
 the same clean-up runs for both (temporary files removed, no half output) and a second signal
-cannot interrupt it.
+cannot interrupt it. A stop that arrives while a module is being imported waits for the import
+to finish: a module cut off halfway (torch's, at a command's start) stays half-made and fails
+again later, with a traceback or an abort instead of the one line.
 """
 
 from __future__ import annotations
 
+import atexit
+import builtins
 import contextlib
+import os
 import signal
+import sys
+import threading
 from collections.abc import Iterator
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -37,19 +44,73 @@ def _counted(signum, frame) -> None:
     received(signum)
 
 
+def _stop_exception(signum: int) -> KeyboardInterrupt:
+    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
 def _raise_once(signum, frame) -> None:
     received(signum)
     for stop in STOP_SIGNALS:
         signal.signal(stop, _counted)
-    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+    if _importing:
+        _deferred.append(signum)  # raised when the outermost import returns
+        return
+    raise _stop_exception(signum)
+
+
+_importing = 0  # depth of the main thread's imports under way
+_deferred: list[int] = []  # a stop that came during one
+_plain_import = builtins.__import__
+
+
+def _import_then_stop(name, globals=None, locals=None, fromlist=(), level=0):
+    """`__import__`, with a stop signal that arrives meanwhile raised once the outermost import is done."""
+    global _importing
+    if threading.current_thread() is not threading.main_thread():
+        return _plain_import(name, globals, locals, fromlist, level)
+    _importing += 1
+    try:
+        return _plain_import(name, globals, locals, fromlist, level)
+    finally:
+        _importing -= 1
+        if not _importing and _deferred:
+            raise _stop_exception(_deferred.pop())
 
 
 def raise_on_stop() -> None:
     """Outside the loops that hold a StopFlag, SIGINT raises KeyboardInterrupt and SIGTERM its twin
-    `Terminated`, once: a second signal cannot cut the clean-up short (the command line's entry
-    point installs this)."""
+    `Terminated`, once: a second signal cannot cut the clean-up short; not in the middle of an
+    import, though, but when it is done. The command line's entry point installs this, and with it
+    `exit_stopped`'s guard."""
     for stop in STOP_SIGNALS:
         signal.signal(stop, _raise_once)
+    if builtins.__import__ is not _import_then_stop:  # once, however often it is installed
+        builtins.__import__ = _import_then_stop
+        atexit.register(_exit_as_stopped)  # first registered, so it runs after every later atexit handler
+
+
+_stop_code: list[int] = []  # the exit code of a stopped command, once decided
+
+
+def exit_stopped(code: int) -> None:
+    """Make sure the process ends with `code` (130 or 143) after its clean-up.
+
+    CPython 3.11 marks a KeyboardInterrupt that ever left code run through its PyRun_* calls (an
+    extension module's import, say torch's) as unhandled, even when it was caught above, and then
+    ends the process by re-raising SIGINT on itself once finalised: a Ctrl-C during such an import
+    made `fit-encoder` die by the signal (-2) after printing its line and asking for exit 130 (seen
+    under load, one run in about twenty). With this, once every atexit handler has run, the
+    process exits with `code` itself. Further stop signals are ignored from here on, so a second
+    Ctrl-C cannot kill the exit either."""
+    ignore_stop_signals()
+    _stop_code[:] = [code]
+
+
+def _exit_as_stopped() -> None:
+    if _stop_code:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_stop_code[0])
 
 
 def ignore_stop_signals() -> None:

@@ -132,3 +132,22 @@ def test_fit_encoder_stopped_writes_nothing(tmp_path, tiny_dataset, signals):
     assert proc.returncode == 128 + signals[0], stderr
     assert stderr.strip().splitlines()[-1] == "tdrp: error: interrupted" and "Traceback" not in stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_double_ctrl_c_at_any_moment_of_start_up_is_one_line_and_130(tmp_path, tiny_dataset):
+    """While the command line loads, then while the command imports torch (its first two seconds
+    or so): a stop there once cut torch's import in half (a traceback, exit 1), or left CPython to
+    end the process by SIGINT itself after the line was printed (-2). Interpreter start-up itself,
+    before any tdrp code runs (tens of milliseconds), is the one moment left out."""
+    out = tmp_path / "enc.pt"
+    for delay in (0.3, 0.6, 0.9, 1.2, 1.5, 1.8, 2.1, 2.4):
+        proc = start("fit-encoder", tiny_dataset, "-o", out, "--epochs", "100000", "--method", "tdrp")
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (delay, stderr)
+        # the one line last (the progress bar may have started) and nothing else: no traceback
+        assert stderr.strip().splitlines()[-1] == "tdrp: error: interrupted", (delay, stderr)
+        assert "Traceback" not in stderr and stderr.count("tdrp: error") == 1, (delay, stderr)
+    assert list(tmp_path.iterdir()) == []

@@ -17,8 +17,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 from typer.core import TyperGroup
 
 from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
-from tdrp_cli.errors import NonFiniteDataError, OptionError, TdrpError, TdrpWarning
-from tdrp_cli.interrupt import exit_code, ignore_stop_signals, raise_on_stop
+from tdrp_cli.errors import ERROR_PREFIX, NonFiniteDataError, OptionError, TdrpError, TdrpWarning
+from tdrp_cli.interrupt import exit_code, exit_stopped, raise_on_stop
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -52,7 +52,7 @@ def debugging() -> bool:
 
 def fail(message: str, code: int = 2) -> None:
     """One line on stderr, then exit."""
-    click_utils.echo(f"tdrp: error: {message}", err=True)
+    click_utils.echo(ERROR_PREFIX + message, err=True)
     sys.exit(code)
 
 
@@ -113,9 +113,8 @@ class TdrpGroup(TyperGroup):
 
 
 def _stopped() -> None:
-    """Exit as a stop: a second Ctrl-C (or SIGTERM) arriving while the process exits is ignored, so
-    it cannot kill the process by signal after the one line is printed (exit 130 or 143 stays)."""
-    ignore_stop_signals()
+    """Exit as a stop, with 130 or 143 whatever arrives or happened before (`exit_stopped`)."""
+    exit_stopped(exit_code())
     fail("interrupted", exit_code())
 
 
