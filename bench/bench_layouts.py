@@ -319,9 +319,10 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         f"sparse reward, {scale.steps:,} env steps; success over the last 100 training episodes at the end, the best "
         f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes.",
         "",
-        "Climb from the start (`eval-encoder`'s start climb): how high, in units of the start's distance, the "
-        "distance to the goal set must rise to get from the minimum that steepest descent from the start ends in "
-        "to the goal, by the lowest pass; 0 when descent from the start reaches the goal. Play: qrl fitted on the "
+        "Climb from the start (`eval-encoder`'s start climb): over the points reached from the start without the "
+        "distance to the goal set rising above its start value, the deepest false minimum: how high, in units of "
+        "the start's distance, the distance must rise from its floor to reach the goal by the lowest pass; 0 when "
+        "from everywhere there some path to the goal only descends. Play: qrl fitted on the "
         f"demos plus {scale.play_episodes} random-policy episodes from random starts (`collect --policy random`), "
         "the goal set still the demos'.",
         "",

@@ -197,14 +197,19 @@ def test_start_progress_follows_descent_from_the_start_along_the_true_path():
     assert grid.progress_from(np.zeros(len(grid.xy)), start) == 0.0
 
 
-def test_start_climb_is_the_rim_of_the_false_minimum_descent_from_the_start_ends_in():
-    """No climb on the true distance; a pit of depth D dug around the start must be climbed out of
-    by about D (in units of the start's value); a straight line behind a wall must be climbed."""
+def test_start_climb_is_the_rim_of_the_deepest_false_minimum_the_start_reaches_downhill():
+    """No climb on the true distance; a pit of depth D dug around the start, or anywhere the start
+    reaches without climbing (a far dead end the descent from the start never visits), must be
+    climbed out of by about D, in units of the start's value; a straight line behind a wall must
+    be climbed too."""
     layout = MazeLayout.from_spec(parse_env_spec("maze:detour"))
-    grid, start = FreeSpaceGrid(layout), layout.cell_center(layout.start_cells[0])
-    assert grid.climb_from(grid.geodesic, start) == 0.0
-    depth, pit = 2.0, np.linalg.norm(grid.xy - start, axis=1) < 0.3
-    dug = np.where(pit, grid.geodesic - depth, grid.geodesic)
-    at_start = dug[np.argmin(np.linalg.norm(grid.xy - start, axis=1))]
-    assert grid.climb_from(dug, start) == pytest.approx(depth / at_start, rel=0.1)
-    assert grid.climb_from(np.linalg.norm(grid.xy - grid.goal_xy, axis=1), start) > 0.1
+    grid, start_xy = FreeSpaceGrid(layout), layout.cell_center(layout.start_cells[0])
+    start = int(np.argmin(np.linalg.norm(grid.xy - start_xy, axis=1)))
+    assert grid.climb_from(grid.geodesic, start_xy) == 0.0
+    depth, on_the_way = 2.0, grid.geodesic < grid.geodesic[start] - 3.0
+    far = np.flatnonzero(on_the_way)[np.argmax(np.linalg.norm(grid.xy[on_the_way] - start_xy, axis=1))]
+    for centre in (start_xy, grid.xy[far]):
+        dug = np.where(np.linalg.norm(grid.xy - centre, axis=1) < 0.3, grid.geodesic - depth, grid.geodesic)
+        assert grid.climb_from(dug, start_xy) == pytest.approx(depth / dug[start], rel=0.1), centre
+    assert grid.near_goal()[grid.descend(dug)[start]]  # the far pit: descent from the start passes it by
+    assert grid.climb_from(np.linalg.norm(grid.xy - grid.goal_xy, axis=1), start_xy) > 0.1

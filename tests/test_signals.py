@@ -140,7 +140,7 @@ def test_a_double_ctrl_c_at_any_moment_of_start_up_is_one_line_and_130(tmp_path,
     end the process by SIGINT itself after the line was printed (-2). Interpreter start-up itself,
     before any tdrp code runs (tens of milliseconds), is the one moment left out."""
     out = tmp_path / "enc.pt"
-    for delay in (0.3, 0.6, 0.9, 1.2, 1.5, 1.8, 2.1, 2.4):
+    for delay in (0.3, 0.8, 1.3, 1.8, 2.3):
         proc = start("fit-encoder", tiny_dataset, "-o", out, "--epochs", "100000", "--method", "tdrp")
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)

@@ -3,6 +3,7 @@ true shortest-path distance to the goal on it, and observations synthesised at i
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -121,40 +122,45 @@ class FreeSpaceGrid:
         """Fraction of points whose steepest descent ends within `radius` of the goal."""
         return float(np.mean(self.near_goal(radius)[self.descend(values)]))
 
-    def lowest_pass(self, values: np.ndarray, source: int, radius: float = 0.5 * CELL_SIZE) -> float:
-        """The lowest `values` a walk from point `source` to the goal must rise to: over every
-        path, the highest value on it, least (the saddle between the source's basin and the goal)."""
+    def lowest_passes(self, values: np.ndarray, radius: float = 0.5 * CELL_SIZE) -> np.ndarray:
+        """(M,) for every point, the lowest `values` a walk from it to the goal must rise to: over
+        every path, the highest value on it, least (a minimax Dijkstra from the goal). A point on
+        a slope down to the goal has its own value; one in a false minimum's basin, the basin's rim."""
+        passes = np.full(len(values), np.inf)
+        goal = np.flatnonzero(self.near_goal(radius))
+        passes[goal] = values[goal]
+        heap = [(float(values[i]), int(i)) for i in goal]
+        heapq.heapify(heap)
+        while heap:
+            level, i = heapq.heappop(heap)
+            if level > passes[i]:
+                continue
+            for j in self.neighbours[i]:
+                if j >= 0 and max(level, values[j]) < passes[j]:
+                    passes[j] = max(level, values[j])
+                    heapq.heappush(heap, (passes[j], int(j)))
+        return passes
+
+    def climb_from(self, values: np.ndarray, start_xy: np.ndarray) -> float:
+        """How far a policy that follows `values` downhill from the point nearest `start_xy` may
+        have to climb to reach the goal, in units of the value at the start: over the points it
+        reaches from the start without rising above the start's value, the deepest false minimum,
+        (its lowest pass to the goal - its floor) / value at the start. 0: from everywhere there,
+        some path to the goal only descends. The shaped reward is lambda times the distance,
+        lambda scaled by the start's distance, so this is the height of a false minimum's rim in
+        the reward PPO sees: where it is large, the policy stalls in that basin (measured over the
+        generated layouts, bench/LAYOUTS.md)."""
+        start = int(np.argmin(np.linalg.norm(self.xy - start_xy, axis=1)))
+        below = values <= values[start]
         edges = self.neighbours >= 0
         rows = np.repeat(np.arange(len(values)), edges.sum(axis=1))
         cols = self.neighbours[edges]
-        levels = np.unique(values[values >= values[source]])
-        goal = self.near_goal(radius)
-        low, high = 0, len(levels) - 1
-        while low < high:  # the least level at which source and goal share a component
-            mid = (low + high) // 2
-            below = values <= levels[mid]
-            keep = below[rows] & below[cols]
-            graph = coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), (len(values),) * 2)
-            _, label = connected_components(graph, directed=False)
-            if np.any(goal & below & (label == label[source])):
-                high = mid
-            else:
-                low = mid + 1
-        return float(levels[low])
-
-    def climb_from(self, values: np.ndarray, start_xy: np.ndarray) -> float:
-        """How far a policy that follows `values` downhill from the point nearest `start_xy` must
-        climb to reach the goal, in units of the value at the start: (the lowest pass from the
-        basin steepest descent ends in, to the goal, minus that basin's floor) / value at the start.
-        0: descent from the start reaches the goal. The shaped reward is lambda times the distance,
-        lambda scaled by the start's distance, so this is the height of the false minimum's rim in
-        the reward PPO sees: where it is large the policy stalls in the basin (measured over the
-        generated layouts, bench/LAYOUTS.md)."""
-        start = int(np.argmin(np.linalg.norm(self.xy - start_xy, axis=1)))
-        floor = int(self.descend(values)[start])
-        if self.near_goal()[floor]:
-            return 0.0
-        return float((self.lowest_pass(values, floor) - values[floor]) / max(values[start], 1e-12))
+        keep = below[rows] & below[cols]
+        graph = coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), (len(values),) * 2)
+        _, label = connected_components(graph, directed=False)
+        reached = label == label[start]
+        climb = (self.lowest_passes(values) - values)[reached].max()
+        return float(climb / max(values[start], 1e-12))
 
 
 def maze_observations(
