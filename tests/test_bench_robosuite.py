@@ -38,6 +38,19 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert time.perf_counter() - started < 60  # every demo set, encoder, run and evaluation came from the cache
     assert again.stdout.count("(0 s)") == 3, again.stdout
 
+    # a run cut off (interrupted, to resume) is reported as far as it got, marked as under way
+    (run,) = (tmp_path / "cache" / "robosuite" / "runs").glob("Door-sac-dense-seed0-*")
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").write_text(json.dumps(summary | {"interrupted": True}))
+    header, *rows = (run / "curve.csv").read_text().splitlines()
+    kept = rows[: max(1, len(rows) // 2)]
+    (run / "curve.csv").write_text("\n".join([header, *kept]) + "\n")
+    reached = float(kept[-1].split(",")[0])
+    report = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
+    assert report.returncode == 0, report.stderr[-3000:]
+    (row,) = [line for line in results.read_text().splitlines() if line.startswith("| SAC, robosuite's dense")]
+    assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
+
 
 def test_throughput_smoke_measures_every_column_and_checks_identity():
     command = [sys.executable, "-m", "bench.bench_robosuite_speed", "--smoke"]
@@ -49,15 +62,3 @@ def test_throughput_smoke_measures_every_column_and_checks_identity():
     trials = [line for line in lines if "lite_physics off" in line or "observables once per step" in line]
     assert len(trials) == 2 and all("bit-identical" in line for line in trials), proc.stdout
     assert any("tdrp collect" in line and "overhead" in line for line in lines), proc.stdout
-
-    # a run cut off (interrupted, to resume) is reported as far as it got, marked as under way
-    (run,) = (tmp_path / "cache" / "robosuite" / "runs").glob("Door-sac-dense-seed0-*")
-    summary = json.loads((run / "summary.json").read_text())
-    (run / "summary.json").write_text(json.dumps(summary | {"interrupted": True}))
-    lines = (run / "curve.csv").read_text().splitlines()
-    (run / "curve.csv").write_text("\n".join(lines[: 1 + (len(lines) - 1) // 2]) + "\n")
-    reached = float(lines[(len(lines) - 1) // 2].split(",")[0])
-    report = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
-    assert report.returncode == 0, report.stderr[-3000:]
-    (row,) = [line for line in results.read_text().splitlines() if line.startswith("| SAC, robosuite's dense")]
-    assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
