@@ -189,12 +189,14 @@ def play_encoder_of(root: Path, seed: int, scale: Scale):
 
 # the distance figures whose rank correlation with the qrl arms' success the report gives
 PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_start_climb", "qrl_spearman_goal")
-# the figures every distance row must have (a row without one is made again, from the cached encoders)
+# the play arm's, judged by its own encoder's figures; a distance row without one of these is made
+# again (from the cached encoders), the play ones only where a play arm is run (they need its data)
 PLAY_PREDICTORS = ("qrl_play_descent", "qrl_play_start_climb", "qrl_play_spearman_goal")
-DISTANCE_KEYS = (*PREDICTORS, *PLAY_PREDICTORS)
 
 
-def distance_row(root: Path, seed: int, scale: Scale) -> dict:
+def distance_row(root: Path, seed: int, scale: Scale, play: bool) -> dict:
+    """A layout's distance figures: qrl's and tdrp's, and with `play` (a play arm is run) those of
+    qrl fitted on the demos and random play."""
     data, held = layout_data(root, seed, scale)
     layout = layout_of(seed, scale)
     row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
@@ -210,6 +212,8 @@ def distance_row(root: Path, seed: int, scale: Scale) -> dict:
             f"{method}_fit_seconds": seconds,
         }
         row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
+    if not play:
+        return row
     encoder, seconds = play_encoder_of(root, seed, scale)
     report = evaluate(encoder, held, layout)  # the goal set from the demos, as the arm's reward has it
     row |= {
@@ -343,9 +347,11 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
                 if runs
                 else "not run"
             )
+        fitted_play = PLAY_PREDICTORS[0] in d
+        played = f"{d['qrl_play_descent']:.2f} / {d['qrl_play_start_climb']:.2f}" if fitted_play else "not fitted"
         text.append(
             f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "
-            f"{d['qrl_start_climb']:.2f} | {d['qrl_play_descent']:.2f} / {d['qrl_play_start_climb']:.2f} | "
+            f"{d.get('qrl_start_climb', float('nan')):.2f} | {played} | "
             f"{d['tdrp_descent']:.2f} | {d['xy_descent']:.2f} | " + " | ".join(cells) + " |"
         )
     text += ["", "## Distribution over layouts", ""]
@@ -355,13 +361,17 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         ("tdrp_descent", "tdrp descent"),
         ("xy_descent", "x-y descent"),
     ):
-        values = [d[key] for d in distances]
+        values = [d[key] for d in distances if key in d]
+        if not values:
+            continue
         text.append(
             f"- {label}: median {np.median(values):.2f}, worst {min(values):.2f}, >= 0.9 on "
             f"{sum(v >= 0.9 for v in values)} of {len(values)}"
         )
     for key, label in (("qrl_start_climb", "qrl climb from the start"), ("qrl_play_start_climb", "qrl + play climb")):
-        values = [d[key] for d in distances]
+        values = [d[key] for d in distances if key in d]
+        if not values:
+            continue
         text.append(
             f"- {label}: median {np.median(values):.3f}, worst {max(values):.3f}, below 0.01 on "
             f"{sum(v < 0.01 for v in values)} of {len(values)}"
@@ -463,7 +473,7 @@ def _predictions(distances: list, shaping: list) -> list[str]:
         figures = PLAY_PREDICTORS if arm.startswith(PLAY) else PREDICTORS
         for name, key in (("best.zip evaluated", "evaluated"), ("last-100-episode", "final")):
             success = _per_layout(distances, shaping, arm, key)
-            ok = ~np.isnan(success)
+            ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances])
             if ok.sum() < 2:
                 continue
             text += [
@@ -591,12 +601,14 @@ def main() -> None:
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
         # a row from before a figure was added is made again (from the cached encoders: seconds)
-        stale = {r["layout"] for r in rows["distance"] if not set(DISTANCE_KEYS) <= set(r)}
+        play = any(arm.startswith(PLAY) for arm in args.arms.split(","))
+        needed = {*PREDICTORS, *(PLAY_PREDICTORS if play else ())}
+        stale = {r["layout"] for r in rows["distance"] if r["layout"] in chosen and not needed <= set(r)}
         rows["distance"] = [r for r in rows["distance"] if r["layout"] not in stale]
         done = {r["layout"] for r in rows["distance"]}
         for seed in chosen:
             if seed not in done:
-                rows["distance"].append(distance_row(args.out, seed, scale))
+                rows["distance"].append(distance_row(args.out, seed, scale, play))
                 rows = _saved(store, rows, "distance", replace=stale)
                 print(json.dumps(rows["distance"][-1]), flush=True)
     if "shaping" in parts:
