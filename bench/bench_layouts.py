@@ -121,6 +121,9 @@ def arm_learner(arm: str, scale: Scale) -> LearnerPreset:
     return scale.ppo.with_overrides(**FAMILY_SETTINGS[family_of(arm)])
 
 
+ADDED_LATER = ("play_episodes",)
+
+
 @dataclass(frozen=True)
 class Scale:
     layouts: tuple[int, ...] = LAYOUT_SEEDS
@@ -132,6 +135,11 @@ class Scale:
     evaluations: int = 20
     fit_epochs: int | None = None
     ppo: LearnerPreset = MAZE
+
+    def store_key(self) -> dict:
+        """What names this scale's store of figures: every field, but a field added after runs
+        were stored counts only where it differs from its default (so they stay found)."""
+        return {k: v for k, v in self.__dict__.items() if not (k in ADDED_LATER and v == getattr(Scale, k))}
 
     @classmethod
     def smoke(cls) -> Scale:
@@ -597,7 +605,7 @@ def main() -> None:
     parts = set(args.parts.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
     command = ("python -m bench.bench_layouts " + shlex.join(sys.argv[1:])).strip()
-    store = args.out / f"rows-{digest(scale.__dict__, args.out)}.json"  # the figures of this scale's runs
+    store = args.out / f"rows-{digest(scale.store_key(), args.out)}.json"  # the figures of this scale's runs
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
         # a row from before a figure was added is made again (from the cached encoders: seconds)
