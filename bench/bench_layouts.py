@@ -494,7 +494,7 @@ def _predictions(distances: list, shaping: list) -> list[str]:
                 text.append(f"- undefined: the arm's success is {success[ok][0]:.0%} on every layout run")
                 continue
             for figure in figures:
-                figure_values = np.array([d[figure] for d in distances])[ok]
+                figure_values = np.array([d.get(figure, np.nan) for d in distances])[ok]
                 text.append(f"- {figure}: {spearman(figure_values, success[ok]):.2f}")
     return text
 
