@@ -80,18 +80,20 @@ class FreeSpaceGrid:
         return out
 
     @cached_property
+    def edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every open move between neighbouring points: (from, to, index into MOVES)."""
+        open_ = self.neighbours >= 0
+        source, move = np.nonzero(open_)
+        return source, self.neighbours[open_], move
+
+    @cached_property
     def geodesic(self) -> np.ndarray:
         """(M,) true shortest-path distance (world units) from every point to the goal."""
         source = int(np.argmin(np.linalg.norm(self.xy - self.goal_xy, axis=1)))
-        rows, cols, weights = [], [], []
+        rows, cols, move = self.edges
         lengths = np.linalg.norm(MOVES, axis=1) * self.spacing
-        for k in range(len(MOVES)):
-            ok = self.neighbours[:, k] >= 0
-            rows.append(np.flatnonzero(ok))
-            cols.append(self.neighbours[ok, k])
-            weights.append(np.full(ok.sum(), lengths[k]))
         size = len(self.pixels)
-        graph = coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), (size, size))
+        graph = coo_matrix((lengths[move], (rows, cols)), (size, size))
         dist = dijkstra(graph.tocsr(), indices=source)
         return dist + np.linalg.norm(self.xy[source] - self.goal_xy)
 
@@ -152,9 +154,7 @@ class FreeSpaceGrid:
         generated layouts, bench/LAYOUTS.md)."""
         start = int(np.argmin(np.linalg.norm(self.xy - start_xy, axis=1)))
         below = values <= values[start]
-        edges = self.neighbours >= 0
-        rows = np.repeat(np.arange(len(values)), edges.sum(axis=1))
-        cols = self.neighbours[edges]
+        rows, cols, _ = self.edges
         keep = below[rows] & below[cols]
         graph = coo_matrix((np.ones(int(keep.sum())), (rows[keep], cols[keep])), (len(values),) * 2)
         _, label = connected_components(graph, directed=False)

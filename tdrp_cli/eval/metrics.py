@@ -44,7 +44,7 @@ class MazeTruth:
     spearman_goal: float  # distance to the goal at rest, zero velocity
     descent: float  # steepest descent on the distance to the goal at rest reaches the goal
     start_progress: float  # share of the true path covered by descent on the distance to the goal set from the start
-    start_climb: float  # rise out of the basin descent from the start ends in, over the start's distance
+    start_climb: float  # rim of the deepest false minimum the start reaches downhill, over the start's distance
     distance_still: np.ndarray  # (M,) distance to the goal set at zero velocity, for pictures
     distance_goal: np.ndarray  # (M,) distance to the goal at rest, at zero velocity
 
