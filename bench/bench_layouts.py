@@ -202,34 +202,30 @@ PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_
 PLAY_PREDICTORS = ("qrl_play_descent", "qrl_play_start_climb", "qrl_play_spearman_goal")
 
 
+# a distance row's figures from each encoder's eval-encoder report: row key suffix -> report key
+DISTANCE_FIGURES = {
+    "spearman_goal": "encoder_truth_spearman_goal",
+    "descent": "encoder_descent",
+    "goal_set_descent": "encoder_goal_set_descent",
+    "start_progress": "encoder_start_progress",
+    "start_climb": "encoder_start_climb",
+}
+
+
 def distance_row(root: Path, seed: int, scale: Scale, play: bool) -> dict:
     """A layout's distance figures: qrl's and tdrp's, and with `play` (a play arm is run) those of
-    qrl fitted on the demos and random play."""
+    qrl fitted on the demos and random play (its goal set from the demos, as the arm's reward has it)."""
     data, held = layout_data(root, seed, scale)
     layout = layout_of(seed, scale)
     row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
-    for method in METHODS:
-        encoder, seconds = encoder_of(root, seed, data, scale, method)
+    encoders = {method: encoder_of(root, seed, data, scale, method) for method in METHODS}
+    if play:
+        encoders["qrl_play"] = play_encoder_of(root, seed, scale)
+    for name, (encoder, seconds) in encoders.items():
         report = evaluate(encoder, held, layout)
-        row |= {
-            f"{method}_spearman_goal": report["encoder_truth_spearman_goal"],
-            f"{method}_descent": report["encoder_descent"],
-            f"{method}_goal_set_descent": report["encoder_goal_set_descent"],
-            f"{method}_start_progress": report["encoder_start_progress"],
-            f"{method}_start_climb": report["encoder_start_climb"],
-            f"{method}_fit_seconds": seconds,
-        }
+        row |= {f"{name}_{key}": report[figure] for key, figure in DISTANCE_FIGURES.items()}
+        row[f"{name}_fit_seconds"] = seconds
         row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
-    if not play:
-        return row
-    encoder, seconds = play_encoder_of(root, seed, scale)
-    report = evaluate(encoder, held, layout)  # the goal set from the demos, as the arm's reward has it
-    row |= {
-        "qrl_play_spearman_goal": report["encoder_truth_spearman_goal"],
-        "qrl_play_descent": report["encoder_descent"],
-        "qrl_play_start_climb": report["encoder_start_climb"],
-        "qrl_play_fit_seconds": seconds,
-    }
     return row
 
 
@@ -368,22 +364,10 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         ("qrl_play_descent", "qrl + play descent"),
         ("tdrp_descent", "tdrp descent"),
         ("xy_descent", "x-y descent"),
+        ("qrl_start_climb", "qrl climb from the start"),
+        ("qrl_play_start_climb", "qrl + play climb"),
     ):
-        values = [d[key] for d in distances if key in d]
-        if not values:
-            continue
-        text.append(
-            f"- {label}: median {np.median(values):.2f}, worst {min(values):.2f}, >= 0.9 on "
-            f"{sum(v >= 0.9 for v in values)} of {len(values)}"
-        )
-    for key, label in (("qrl_start_climb", "qrl climb from the start"), ("qrl_play_start_climb", "qrl + play climb")):
-        values = [d[key] for d in distances if key in d]
-        if not values:
-            continue
-        text.append(
-            f"- {label}: median {np.median(values):.3f}, worst {max(values):.3f}, below 0.01 on "
-            f"{sum(v < 0.01 for v in values)} of {len(values)}"
-        )
+        text += _distribution_line(label, [d[key] for d in distances if key in d], climb=key.endswith("climb"))
     text += _outcomes(distances, shaping)
     png = out.parent / "results" / "layouts-grid.png"
     png.parent.mkdir(parents=True, exist_ok=True)
@@ -395,6 +379,18 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
     ]
     out.write_text("\n".join(text) + "\n")
     print(f"wrote {out}")
+
+
+def _distribution_line(label: str, values: list, climb: bool) -> list[str]:
+    """One figure over the layouts: median, worst, and on how many it is good (descent >= 0.9,
+    where higher is better; a climb below 0.01, where lower is)."""
+    if not values:
+        return []
+    if climb:
+        worst, good = f"{max(values):.3f}", f"below 0.01 on {sum(v < 0.01 for v in values)}"
+        return [f"- {label}: median {np.median(values):.3f}, worst {worst}, {good} of {len(values)}"]
+    worst, good = f"{min(values):.2f}", f">= 0.9 on {sum(v >= 0.9 for v in values)}"
+    return [f"- {label}: median {np.median(values):.2f}, worst {worst}, {good} of {len(values)}"]
 
 
 def _per_layout(distances: list, shaping: list, arm: str, key: str) -> np.ndarray:

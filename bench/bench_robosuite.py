@@ -221,12 +221,31 @@ def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
     return result
 
 
-def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> RunDir | None:
-    """The run `runs_part` makes of this arm and seed, finished or still under way (it has a
-    curve), or None; nothing is trained."""
+@dataclass(frozen=True)
+class _Started:
+    """A run `runs_part` makes of an arm and seed, as far as it got: its curve, and its summary
+    once it has finished (None while it is under way, interrupted to be resumed)."""
+
+    run: RunDir
+    curve: dict
+    summary: dict | None
+
+    @property
+    def reached(self) -> float:
+        """The env steps it has reached; infinite once finished (it reached all it will)."""
+        return float("inf") if self.summary is not None else float(self.curve["timesteps"][-1])
+
+
+def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> _Started | None:
+    """The run of this arm and seed if it has begun (it has a curve), or None; nothing is trained."""
     config = run_config(task, arm, seed, scale, root)
     run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **config)
-    return run if run.is_finished() or (run.curve.is_file() and len(run.read_curve()["timesteps"])) else None
+    summary = json.loads(run.summary.read_text()) if run.summary.is_file() else {"interrupted": True}
+    finished = None if summary.get("interrupted", False) else summary
+    if finished is None and not run.curve.is_file():
+        return None
+    curve = run.read_curve()
+    return _Started(run, curve, finished) if finished is not None or len(curve["timesteps"]) else None
 
 
 def _prefix(task: str, arm: Arm, seed: int) -> str:
@@ -265,13 +284,9 @@ def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[lis
             lines.append(f"| {arm.label} | " + " | ".join("not run yet" for _ in range(len(marks) + 5)) + " |")
             continue
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
-        finished = [r for r in runs if r.is_finished()]
-        data = [r.read_curve() for r in runs]
-        reached = [
-            float("inf") if r.is_finished() else float(c["timesteps"][-1]) for r, c in zip(runs, data, strict=True)
-        ]
-        summaries = [json.loads(r.summary.read_text()) for r in finished]
-        evals = [evaluations(root, task, r, scale) for r in finished]
+        data, reached = [r.curve for r in runs], [r.reached for r in runs]
+        summaries = [r.summary for r in runs if r.summary is not None]
+        evals = [evaluations(root, task, r.run, scale) for r in runs if r.summary is not None]
         speed = [s["timesteps"] / max(s["seconds"], 1e-9) for s in summaries]
         sac = scale.sac
         updates = [  # SAC's gradient steps per second (PPO's updates are not per env step)

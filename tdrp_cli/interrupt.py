@@ -21,6 +21,9 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from typing import NoReturn
+
+from tdrp_cli.errors import ERROR_PREFIX
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _received: list[int] = []  # the signals that stopped work in this process, in order
@@ -104,6 +107,14 @@ def exit_stopped(code: int) -> None:
     Ctrl-C cannot kill the exit either."""
     ignore_stop_signals()
     _stop_code[:] = [code]
+
+
+def exit_interrupted() -> NoReturn:
+    """A command's end by a stop: the one line, then 130 or 143 whatever arrives from here on."""
+    code = exit_code()
+    exit_stopped(code)
+    sys.stderr.write(ERROR_PREFIX + "interrupted\n")
+    sys.exit(code)
 
 
 def _exit_as_stopped() -> None:

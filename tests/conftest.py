@@ -67,3 +67,15 @@ def tiny_dataset(tmp_path_factory) -> Path:
     )
     assert result.code == 0, result.stderr
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tiny_dataset, tmp_path_factory) -> Path:
+    """A small encoder, its goal set and reward model from `tiny_dataset`, made by the real
+    commands: enc.pt, goals.pt and reward.pt in the returned directory."""
+    out = tmp_path_factory.mktemp("models")
+    fit = ["fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--epochs", "2", "--hidden", "32", "--dim", "8"]
+    assert run_tdrp(*fit).code == 0
+    assert run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "3").code == 0
+    assert run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt").code == 0
+    return out

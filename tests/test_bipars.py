@@ -30,19 +30,10 @@ TINY = PPOPreset(num_envs=2, n_steps=64, batch_size=64, n_epochs=2, net_arch=(32
 
 
 @pytest.fixture(scope="module")
-def goals(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("bipars")
-    fit = ["fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--epochs", "2", "--hidden", "32", "--dim", "8"]
-    assert run_tdrp(*fit).code == 0
-    assert run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "3").code == 0
-    return out
-
-
-@pytest.fixture(scope="module")
-def bipars_run(goals, tmp_path_factory):
+def bipars_run(tiny_models, tmp_path_factory):
     """512 steps of `--shaping bipars --goals goals.pt` (four rollouts), checkpoints at 256 and 512."""
     run = tmp_path_factory.mktemp("bipars-run") / "run"
-    args = ["train", SUCCEEDING, "-o", run, "--shaping", "bipars", "--goals", goals / "goals.pt", *TINY_PPO]
+    args = ["train", SUCCEEDING, "-o", run, "--shaping", "bipars", "--goals", tiny_models / "goals.pt", *TINY_PPO]
     result = run_tdrp(*args, "--timesteps", "512", "--checkpoint-every", "256", "--json")
     assert result.code == 0, result.stderr
     return run
@@ -101,11 +92,11 @@ def test_resume_continues_with_the_checkpoints_z_phi(bipars_run, tmp_path):
     assert _state(files.bipars)["updates"] == 4  # and it went on from there: one more rollout, one more update
 
 
-def test_the_upper_level_reads_the_true_reward_and_leaves_the_policy(goals, tmp_path):
+def test_the_upper_level_reads_the_true_reward_and_leaves_the_policy(tiny_models, tmp_path):
     """One real rollout of zero true reward moves nothing (the shaped rewards are not what phi
     follows); a true reward does move phi, and the step leaves the policy's weights as they were."""
     config = TrainConfig(
-        env=ENV, run_dir=tmp_path, learner=TINY, preset="maze", shaping="bipars", goals=goals / "goals.pt"
+        env=ENV, run_dir=tmp_path, learner=TINY, preset="maze", shaping="bipars", goals=tiny_models / "goals.pt"
     )
     shaping = bipars_reward(config, None)
     bipars = Bipars(10, BiparsOptions(), TINY, seed=0)
@@ -130,8 +121,8 @@ def test_the_upper_level_reads_the_true_reward_and_leaves_the_policy(goals, tmp_
     assert all(g is a is None or _same(a, g) for a, g in zip(after, grads, strict=True))
 
 
-def test_f_model_is_the_reward_models_shaping_at_z_one(goals, tmp_path):
-    reward = make_reward_model(goals / "enc.pt", goals / "goals.pt")
+def test_f_model_is_the_reward_models_shaping_at_z_one(tiny_models, tmp_path):
+    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt")
     config = TrainConfig(
         env=ENV, run_dir=tmp_path, learner=TINY, preset="maze", shaping="bipars", bipars_options={"f": "model"}
     )
@@ -145,9 +136,9 @@ def test_f_model_is_the_reward_models_shaping_at_z_one(goals, tmp_path):
     np.testing.assert_allclose(shaping.shape(rewards, before, after), rewards)  # z = 0: the shaping ignored
 
 
-def test_bad_combinations_are_one_line(goals, tmp_path):
+def test_bad_combinations_are_one_line(tiny_models, tmp_path):
     cases = [
-        (["--shaping", "bipars", "--goals", goals / "goals.pt", "--algo", "sac"], "--shaping bipars: PPO only"),
+        (["--shaping", "bipars", "--goals", tiny_models / "goals.pt", "--algo", "sac"], "--shaping bipars: PPO only"),
         (["--shaping", "bipars", "--bipars-f", "model"], "--bipars-f model: needs --reward-model"),
         (["--shaping", "magic"], "--shaping 'magic': expected fixed or bipars"),
     ]
@@ -157,7 +148,7 @@ def test_bad_combinations_are_one_line(goals, tmp_path):
         assert not (tmp_path / f"run{i}").exists()
     library = [
         ({"bipars_options": {"f": "model"}}, "--bipars-f: only with --shaping bipars"),
-        ({"goals": goals / "goals.pt"}, "--goals: only with --shaping bipars"),
+        ({"goals": tiny_models / "goals.pt"}, "--goals: only with --shaping bipars"),
         ({"shaping": "bipars", "online": True}, "not with --online"),
         ({"shaping": "bipars", "bipars_options": {"f": "cubic"}}, "--bipars-f 'cubic'"),
         ({"shaping": "bipars", "bipars_options": {"lr": -1.0}}, "--bipars-lr must be > 0"),
@@ -165,9 +156,9 @@ def test_bad_combinations_are_one_line(goals, tmp_path):
     for fields, message in library:
         with pytest.raises(OptionError, match=message):
             TrainConfig(env=ENV, run_dir=tmp_path / "x", learner=TINY, preset="maze", **fields)
-    reward = make_reward_model(goals / "enc.pt", goals / "goals.pt")
+    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt")
     both = TrainConfig(
-        env=ENV, run_dir=tmp_path / "x", learner=TINY, preset="maze", shaping="bipars", goals=goals / "goals.pt"
+        env=ENV, run_dir=tmp_path / "x", learner=TINY, preset="maze", shaping="bipars", goals=tiny_models / "goals.pt"
     )
     with pytest.raises(OptionError, match="give --goals or --reward-model"):
         bipars_reward(both, reward)

@@ -17,13 +17,8 @@ from tdrp_cli.rl.run_dir import RunDir
 
 
 @pytest.fixture(scope="module")
-def reward(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("sac-models")
-    fit = ["fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--epochs", "2", "--hidden", "32", "--dim", "8"]
-    assert run_tdrp(*fit).code == 0
-    assert run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "3").code == 0
-    assert run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt").code == 0
-    return out / "reward.pt"
+def reward(tiny_models):
+    return tiny_models / "reward.pt"
 
 
 def test_sac_run_checkpoints_its_buffer_and_resumes(reward, tmp_path):

@@ -18,7 +18,7 @@ from typer.core import TyperGroup
 
 from tdrp_cli.artifacts import check_new_output  # noqa: F401  (re-exported for the commands)
 from tdrp_cli.errors import ERROR_PREFIX, NonFiniteDataError, OptionError, TdrpError, TdrpWarning
-from tdrp_cli.interrupt import exit_code, exit_stopped, raise_on_stop
+from tdrp_cli.interrupt import exit_interrupted, raise_on_stop
 
 try:  # typer >= 0.25 carries its own copy of click
     from typer._click import exceptions as click_errors
@@ -102,20 +102,14 @@ class TdrpGroup(TyperGroup):
         except click_errors.ClickException as exc:
             fail(exc.format_message(), exc.exit_code)
         except typer.Abort:
-            _stopped()
+            exit_interrupted()
         except OSError as exc:  # an unwritable output, a full disk: the user's to fix, not a bug
             if debugging() or exc.strerror is None:
                 raise
             fail(f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror)
         if result == INTERRUPTED_BY_TYPER:  # typer turns a KeyboardInterrupt (or Terminated) into 130
-            _stopped()
+            exit_interrupted()
         sys.exit(result if isinstance(result, int) else 0)
-
-
-def _stopped() -> None:
-    """Exit as a stop, with 130 or 143 whatever arrives or happened before (`exit_stopped`)."""
-    exit_stopped(exit_code())
-    fail("interrupted", exit_code())
 
 
 def parse_sizes(text: str, option: str) -> tuple[int, ...]:

@@ -5,10 +5,7 @@ traceback."""
 
 from __future__ import annotations
 
-import sys
-
 from tdrp_cli import interrupt
-from tdrp_cli.errors import ERROR_PREFIX
 
 
 def main() -> None:
@@ -18,6 +15,4 @@ def main() -> None:
 
         run()
     except KeyboardInterrupt:  # Terminated too; inside a command its own handling has exited
-        interrupt.exit_stopped(interrupt.exit_code())
-        sys.stderr.write(ERROR_PREFIX + "interrupted\n")
-        sys.exit(interrupt.exit_code())
+        interrupt.exit_interrupted()
