@@ -76,7 +76,17 @@ ONLINE = "qrl-online"
 # bumps into every wall, so its transitions tie the corners to their neighbours. The goals stay the
 # demos' successful final states. Clipped family only.
 PLAY = "qrl-play"
-ARMS = (*(r + family for family in FAMILIES for r in REWARDS), ONLINE + NARROW, ONLINE + CLIPPED, PLAY + CLIPPED)
+# and the play arm with its encoder blind to the columns no episode changes (`fit-encoder
+# --ignore-episode-constants`): the play encoder reads the goal, drawn once per episode within
+# the goal cell, as an episode's name, and its landscape swings with each draw (bench/LAYOUTS.md)
+PLAY_IGNORING = "qrl-play-ig"
+ARMS = (
+    *(r + family for family in FAMILIES for r in REWARDS),
+    ONLINE + NARROW,
+    ONLINE + CLIPPED,
+    PLAY + CLIPPED,
+    PLAY_IGNORING + CLIPPED,
+)
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
 DEFAULT_ARMS = (*REWARDS, *(r + CLIPPED for r in REWARDS), ONLINE + CLIPPED, PLAY + CLIPPED)
@@ -86,6 +96,7 @@ _REWARD_LABELS = {
     "true": "true shortest path",
     ONLINE: "qrl, updated online",
     PLAY: "qrl on demos and random play",
+    PLAY_IGNORING: "qrl on demos and random play, episode constants ignored",
 }
 FAMILY_LABELS = {
     "": "",
@@ -189,10 +200,12 @@ def encoder_of(root: Path, seed: int, data, scale: Scale, method: str):
     return fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
 
 
-def play_encoder_of(root: Path, seed: int, scale: Scale):
-    """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once."""
+def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False):
+    """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once; with
+    `ignoring`, blind to the columns no episode changes."""
     data = load_dataset([training_data(root, seed, scale), play_data(root, seed, scale)])
-    return fitted(root, f"layout{seed}-{PLAY}", data, FitConfig(method="qrl", step=25, epochs=scale.fit_epochs))
+    config = FitConfig(method="qrl", step=25, epochs=scale.fit_epochs, ignore_episode_constants=ignoring)
+    return fitted(root, f"layout{seed}-{PLAY_IGNORING if ignoring else PLAY}", data, config)
 
 
 # the distance figures whose rank correlation with the qrl arms' success the report gives
@@ -245,7 +258,10 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
-    encoder, _ = play_encoder_of(root, seed, scale) if arm == PLAY else encoder_of(root, seed, data, scale, "qrl")
+    if arm in (PLAY, PLAY_IGNORING):
+        encoder, _ = play_encoder_of(root, seed, scale, ignoring=arm == PLAY_IGNORING)
+    else:
+        encoder, _ = encoder_of(root, seed, data, scale, "qrl")
     return reward_model(encoder, data, "paper", env)
 
 
@@ -517,6 +533,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "true" + NARROW: ("^", "yellowgreen"),
         ONLINE + CLIPPED: ("D", "springgreen"),
         PLAY + CLIPPED: ("X", "red"),
+        PLAY_IGNORING + CLIPPED: ("X", "purple"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),

@@ -74,6 +74,13 @@ def fit_encoder_command(
     val_frac: Annotated[float, typer.Option(help="Fraction of episodes held out for validation.")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the split, the initial weights and the batches.")] = 0,
     only_success: Annotated[bool, typer.Option(help="Train on successful episodes only.")] = False,
+    ignore_episode_constants: Annotated[
+        bool,
+        typer.Option(
+            help="Leave out of phi the observation columns that never change within an episode (a goal "
+            "drawn once per episode): they can only tell episodes apart. Recorded in the encoder file."
+        ),
+    ] = False,
     drop_nonfinite: DropNonFiniteOpt = False,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
@@ -97,6 +104,7 @@ def fit_encoder_command(
         seed=seed,
         only_success=only_success,
         method=method,
+        ignore_episode_constants=ignore_episode_constants,
     )
     init_from_env()
     try:

@@ -57,6 +57,14 @@ class EpisodeStates:
     def episode(self, i: int) -> np.ndarray:
         return self.states[self.starts[i] : self.starts[i] + self.sizes[i]]
 
+    def varying_columns(self) -> np.ndarray:
+        """(obs_dim,) bool: whether the column changes within some episode."""
+        if not len(self.states):
+            return np.zeros(self.states.shape[1], bool)
+        starts = self.starts.astype(np.int64)
+        spread = np.maximum.reduceat(self.states, starts, axis=0) - np.minimum.reduceat(self.states, starts, axis=0)
+        return (spread > 0).any(axis=0)
+
     def episode_end(self) -> np.ndarray:
         """(N,) one past the last state of each state's episode."""
         return np.repeat(self.starts + self.sizes, self.sizes)

@@ -25,6 +25,9 @@ from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, Objective, check_world
 from tdrp_cli.errors import DatasetError, OptionError
 
+# fields FitConfig gained after encoders were in use, with the default that is the old behaviour
+ADDED_LATER = {"ignore_episode_constants": False}
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -45,6 +48,7 @@ class FitConfig:
     seed: int = 0
     only_success: bool = False
     method: str = DEFAULT_METHOD
+    ignore_episode_constants: bool = False  # phi ignores the columns no training episode changes
 
     def __post_init__(self) -> None:
         method = objectives.method(self.method)
@@ -72,7 +76,10 @@ class FitConfig:
         return int(max(1, min(4 * self.step, 512, max_states - 1, self.batch)))
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "hidden": list(self.hidden)}
+        """As recorded in encoder files and cache keys; a field added later is left out at its
+        default, so a fit made before it existed is recorded, and keyed, as it was."""
+        record = {**asdict(self), "hidden": list(self.hidden)}
+        return {k: v for k, v in record.items() if k not in ADDED_LATER or v != ADDED_LATER[k]}
 
 
 def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +122,8 @@ class Trainer:
         if encoder is None:
             kind = "mlp" if self.method.trains else "identity"
             obs_dim = train.states.shape[1]
-            encoder = Encoder(EncoderConfig(obs_dim, config.dim, config.hidden, config.activation, kind))
+            ignored = self._episode_constants(train) if config.ignore_episode_constants else ()
+            encoder = Encoder(EncoderConfig(obs_dim, config.dim, config.hidden, config.activation, kind, ignored))
             encoder.set_normaliser(*self._moments(train.states))
         self.encoder = encoder  # given: keep training it (online TDRP), normaliser unchanged
         self.objective: Objective = self.method.build(config, train, self.encoder, self.world, self._all_max)
@@ -148,6 +156,19 @@ class Trainer:
         mean = (total[0] / count).numpy()
         var = np.maximum((total[1] / count).numpy() - mean**2, 0.0)
         return mean, np.sqrt(var)
+
+    def _episode_constants(self, train: EpisodeStates) -> tuple[int, ...]:
+        """The columns no training episode (on any rank) changes. Pulling states of one episode
+        together and pushing apart those far apart in it never sees such a column move, so all
+        it can learn from one is which episode a state is from, a shortcut for the push (a maze's
+        goal, drawn once per episode, made the landscape swing with each draw: bench/LAYOUTS.md)."""
+        varies = torch.from_numpy(train.varying_columns().astype(np.int64))
+        if self.world > 1:
+            dist.all_reduce(varies, op=dist.ReduceOp.MAX)
+        constant = tuple(int(i) for i in np.flatnonzero(varies.numpy() == 0))
+        if len(constant) == train.states.shape[1]:
+            raise DatasetError("--ignore-episode-constants: no observation column changes within an episode")
+        return constant
 
     def _all_max(self, value: int) -> int:
         if self.world == 1:

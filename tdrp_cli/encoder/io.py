@@ -49,6 +49,9 @@ def _config(fields: FileFields) -> EncoderConfig:
     hidden = config.payload.get("hidden")
     if not isinstance(hidden, (list, tuple)) or any(isinstance(h, bool) or not isinstance(h, int) for h in hidden):
         raise config.fail("hidden", f"is {hidden!r}, not a list of integers")
+    ignored = config.payload.get("ignored", [])
+    if not isinstance(ignored, (list, tuple)) or any(isinstance(i, bool) or not isinstance(i, int) for i in ignored):
+        raise config.fail("ignored", f"is {ignored!r}, not a list of column indices")
     try:
         return EncoderConfig(
             obs_dim=config.integer("obs_dim", minimum=1),
@@ -56,6 +59,7 @@ def _config(fields: FileFields) -> EncoderConfig:
             hidden=tuple(hidden),
             activation=config.text("activation", tuple(ACTIVATIONS)),
             kind=config.text("kind", ("mlp", "identity")),
+            ignored=tuple(ignored),
         )
     except ValueError as exc:  # the config's own rules (sizes >= 1)
         raise config.fail("", str(exc), whole=True) from None

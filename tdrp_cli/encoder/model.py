@@ -37,6 +37,9 @@ class EncoderConfig:
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "silu"
     kind: str = "mlp"
+    # observation columns phi does not read: those that never change within a training episode
+    # (fit-encoder --ignore-episode-constants); they can only tell episodes apart
+    ignored: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in ("mlp", "identity"):
@@ -46,23 +49,34 @@ class EncoderConfig:
         if self.obs_dim < 1 or self.dim < 1 or any(h < 1 for h in self.hidden):
             raise ValueError("obs_dim, dim and hidden sizes must be >= 1")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        ignored = tuple(sorted({int(i) for i in self.ignored}))
+        if any(not 0 <= i < self.obs_dim for i in ignored) or len(ignored) == self.obs_dim:
+            raise ValueError(f"ignored columns {list(ignored)} must be some, not all, of 0..{self.obs_dim - 1}")
+        object.__setattr__(self, "ignored", ignored)
 
     @property
     def out_dim(self) -> int:
         return self.obs_dim if self.kind == "identity" else self.dim
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "hidden": list(self.hidden)}
+        """As saved in files and hashed into fingerprints; `ignored` only where some column is, so
+        an encoder that ignores none is recorded, and fingerprinted, as before the field existed."""
+        record = {**asdict(self), "hidden": list(self.hidden), "ignored": list(self.ignored)}
+        return record if self.ignored else {k: v for k, v in record.items() if k != "ignored"}
 
 
 class Encoder(nn.Module):
-    """phi(s) = MLP((s - mean) / std). The normaliser lives in buffers, so it is saved with it."""
+    """phi(s) = MLP((s - mean) / std), the ignored columns zeroed. The normaliser lives in buffers,
+    so it is saved with it; which columns are ignored is part of the config."""
 
     def __init__(self, config: EncoderConfig):
         super().__init__()
         self.config = config
         self.register_buffer("obs_mean", torch.zeros(config.obs_dim))
         self.register_buffer("obs_std", torch.ones(config.obs_dim))
+        keep = torch.ones(config.obs_dim)
+        keep[list(config.ignored)] = 0.0
+        self.register_buffer("obs_keep", keep, persistent=False)  # from the config, never saved
         if config.kind == "identity":
             self.net: nn.Module = nn.Identity()
         else:
@@ -80,8 +94,12 @@ class Encoder(nn.Module):
         self.obs_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.obs_std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
+    def input_scale(self) -> torch.Tensor:
+        """What each centred column is multiplied by: 1/std, 0 where the column is ignored."""
+        return self.obs_keep / self.obs_std
+
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.obs_mean) / self.obs_std
+        return (obs - self.obs_mean) * self.input_scale()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(self.normalise(obs))

@@ -18,8 +18,9 @@ from tdrp_cli.encoder.model import Encoder, EncoderConfig
 
 
 def raw_view(encoder: Encoder) -> Encoder:
-    """The identity encoder with `encoder`'s normaliser: raw observations, same scaling."""
-    raw = Encoder(EncoderConfig(encoder.config.obs_dim, kind="identity"))
+    """The identity encoder with `encoder`'s normaliser: raw observations, same scaling, the same
+    columns ignored."""
+    raw = Encoder(EncoderConfig(encoder.config.obs_dim, kind="identity", ignored=encoder.config.ignored))
     with torch.no_grad():
         raw.obs_mean.copy_(encoder.obs_mean)
         raw.obs_std.copy_(encoder.obs_std)
