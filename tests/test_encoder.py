@@ -18,6 +18,9 @@ from tdrp_cli.encoder.fit import EpisodeStates, FitConfig, fit_encoder
 from tdrp_cli.encoder.io import load_encoder
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.encoder.objectives.tdrp import mean_loss
+from tdrp_cli.encoder.quality import raw_view
+from tdrp_cli.goals import goal_distance
+from tdrp_cli.reward.inference import FrozenDistance
 
 
 def random_episodes(rng, sizes, obs_dim=5):
@@ -253,3 +256,40 @@ def test_windows_stay_inside_episodes_and_a_short_episode_gives_one_padded(trim)
     assert (episode == episode[:, :1]).all()  # no window crosses an episode's end
     short, valid = windows.rows(torch.tensor([0]))
     assert short.shape == ((1, 3) if trim else (1, 16)) and valid.all() == trim
+
+
+def test_ignore_episode_constants_makes_phi_blind_to_the_goal_draw(tiny_dataset, tmp_path):
+    """The maze's goal is drawn once per episode: with the option phi, its file, its reward model's
+    numpy forward pass and its raw view all ignore it; without it nothing is recorded."""
+    ignoring = tmp_path / "ignoring.pt"
+    fit = ["fit-encoder", tiny_dataset, "--epochs", "1", "--hidden", "32", "--dim", "8", "--json"]
+    result = run_tdrp(*fit, "-o", ignoring, "--ignore-episode-constants")
+    assert result.code == 0, result.stderr
+    assert result.json()["ignored_columns"] == ["desired_goal[0]", "desired_goal[1]"]  # not the distractors
+    encoder, payload = load_encoder(ignoring)
+    names = load_dataset(tiny_dataset).meta.obs_names
+    goal = [names.index("desired_goal[0]"), names.index("desired_goal[1]")]
+    assert list(encoder.config.ignored) == goal and payload["config"]["ignored"] == goal
+    obs = load_dataset(tiny_dataset).obs[:50]
+    moved = obs.copy()
+    moved[:, goal] += 0.7
+    assert np.array_equal(encoder.encode(obs), encoder.encode(moved))
+    other = obs.copy()
+    other[:, names.index("observation[0]")] += 0.7
+    assert not np.allclose(encoder.encode(obs), encoder.encode(other))
+    centres = torch.from_numpy(encoder.encode(obs[:3]))
+    frozen = FrozenDistance(encoder, centres)
+    assert np.allclose(frozen(moved), frozen(obs), atol=1e-5)
+    assert np.allclose(frozen(moved), goal_distance(encoder.encode(moved), centres.numpy()), atol=1e-4)
+    raw = raw_view(encoder).encode(moved)
+    assert (raw[:, goal] == 0).all() and (raw[:, [i for i in range(len(names)) if i not in goal]] != 0).any()
+    plain = tmp_path / "plain.pt"
+    assert run_tdrp(*fit, "-o", plain).code == 0
+    recorded = torch.load(plain, weights_only=True)
+    assert "ignored" not in recorded["config"] and "ignore_episode_constants" not in recorded["train"]
+    assert load_encoder(plain)[0].config.ignored == ()
+    for bad, problem in (([99], "must be some, not all"), (["x"], "not a list of column indices")):
+        broken = tmp_path / f"broken-{bad[0]}.pt"
+        torch.save({**payload, "config": {**payload["config"], "ignored": bad}}, broken)
+        result = run_tdrp("eval-encoder", broken, tiny_dataset)
+        assert result.code == 2 and str(broken) in result.error_line() and problem in result.error_line(), result.stderr

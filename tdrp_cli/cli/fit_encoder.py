@@ -135,8 +135,14 @@ def fit_encoder_command(
     if json_out:
         print_json({"output": str(outcome.path), **outcome.metrics})
     else:
-        figures = ", ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}" for k, v in outcome.metrics.items())
+        figures = ", ".join(f"{k} {_shown(v)}" for k, v in outcome.metrics.items())
         typer.echo(f"wrote {outcome.path}: {figures}")
+
+
+def _shown(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4f}"
+    return " ".join(value) if isinstance(value, list) else str(value)
 
 
 fit_encoder_command.__doc__ = COMMAND_HELP  # typer reads the help from the docstring

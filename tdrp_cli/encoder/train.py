@@ -20,7 +20,7 @@ from tdrp_cli.errors import DatasetError, TrainingError
 @dataclass(frozen=True)
 class FitOutcome:
     path: Path
-    metrics: dict[str, float]
+    metrics: dict[str, float | list[str]]
 
 
 def fit_and_save(
@@ -55,7 +55,7 @@ def fit_and_save(
     except TrainingError as exc:
         raise TrainingError(f"{output}: not written: {exc}") from None
     last = result.history[-1] if result.history else None  # none: --method identity trains nothing
-    metrics: dict[str, float] = {
+    metrics: dict[str, float | list[str]] = {
         **({"train_loss": last.train_loss} if last is not None else {}),
         "epochs": len(result.history),
         "updates": result.updates,
@@ -64,6 +64,8 @@ def fit_and_save(
     }
     if last is not None and last.val_loss is not None:
         metrics["val_loss"] = last.val_loss
+    if config.ignore_episode_constants:  # which columns phi was made blind to, by name
+        metrics["ignored_columns"] = [data.meta.obs_names[i] for i in result.encoder.config.ignored]
     if len(result.val_episodes):
         held = held_out_figures(result.encoder, data.subset(result.val_episodes), seed=config.seed)
         metrics.update(with_legacy_keys({f"val_{k}": v for k, v in held.items()}))
