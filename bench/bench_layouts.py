@@ -210,9 +210,21 @@ def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False)
 
 # the distance figures whose rank correlation with the qrl arms' success the report gives
 PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_start_climb", "qrl_spearman_goal")
-# the play arm's, judged by its own encoder's figures; a distance row without one of these is made
-# again (from the cached encoders), the play ones only where a play arm is run (they need its data)
-PLAY_PREDICTORS = ("qrl_play_descent", "qrl_play_start_climb", "qrl_play_spearman_goal")
+# each play arm's encoder, as its distance figures are named in a row, and the figures it is judged
+# by; a distance row without one of these is made again (from the cached encoders), the play ones
+# only where that play arm is run (they need its data)
+PLAY_ENCODERS = {PLAY: "qrl_play", PLAY_IGNORING: "qrl_play_ig"}
+PLAY_LABELS = {PLAY: "qrl + play", PLAY_IGNORING: "qrl + play, ig"}
+
+
+def play_predictors(play: str) -> tuple[str, ...]:
+    name = PLAY_ENCODERS[play]
+    return (f"{name}_descent", f"{name}_start_climb", f"{name}_spearman_goal")
+
+
+def plays_of(arms) -> list[str]:
+    """The play rewards among `arms` (each needs its own encoder's figures)."""
+    return [p for p in PLAY_ENCODERS if any(reward_of(a) == p for a in arms)]
 
 
 # a distance row's figures from each encoder's eval-encoder report: row key suffix -> report key
@@ -225,15 +237,16 @@ DISTANCE_FIGURES = {
 }
 
 
-def distance_row(root: Path, seed: int, scale: Scale, play: bool) -> dict:
-    """A layout's distance figures: qrl's and tdrp's, and with `play` (a play arm is run) those of
-    qrl fitted on the demos and random play (its goal set from the demos, as the arm's reward has it)."""
+def distance_row(root: Path, seed: int, scale: Scale, plays: list[str]) -> dict:
+    """A layout's distance figures: qrl's and tdrp's, and those of the encoder of each play reward
+    in `plays` (qrl fitted on the demos and random play). eval-encoder's goal set comes from the
+    held-out episodes; the arm's reward has the demos' (they agree unless the goal draw moves phi)."""
     data, held = layout_data(root, seed, scale)
     layout = layout_of(seed, scale)
     row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
     encoders = {method: encoder_of(root, seed, data, scale, method) for method in METHODS}
-    if play:
-        encoders["qrl_play"] = play_encoder_of(root, seed, scale)
+    for play in plays:
+        encoders[PLAY_ENCODERS[play]] = play_encoder_of(root, seed, scale, ignoring=play == PLAY_IGNORING)
     for name, (encoder, seconds) in encoders.items():
         report = evaluate(encoder, held, layout)
         row |= {f"{name}_{key}": report[figure] for key, figure in DISTANCE_FIGURES.items()}
@@ -352,9 +365,12 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "",
         "## Per layout",
         "",
-        "| layout | path / line | qrl Spearman | qrl descent | qrl climb from the start | qrl + play: descent / climb "
-        "| tdrp descent | x-y descent | " + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms) + " |",
-        "|---" * (8 + len(arms)) + "|",
+        "| layout | path / line | qrl Spearman | qrl descent | qrl climb from the start | "
+        + "".join(f"{PLAY_LABELS[p]}: descent / climb | " for p in PLAY_ENCODERS)
+        + "tdrp descent | x-y descent | "
+        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms)
+        + " |",
+        "|---" * (7 + len(PLAY_ENCODERS) + len(arms)) + "|",
     ]
     for d in distances:
         cells = []
@@ -367,21 +383,25 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
                 if runs
                 else "not run"
             )
-        fitted_play = PLAY_PREDICTORS[0] in d
-        played = f"{d['qrl_play_descent']:.2f} / {d['qrl_play_start_climb']:.2f}" if fitted_play else "not fitted"
+        played = "".join(
+            f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f} | "
+            if f"{name}_descent" in d
+            else "not fitted | "
+            for name in PLAY_ENCODERS.values()
+        )
         text.append(
             f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "
-            f"{d.get('qrl_start_climb', float('nan')):.2f} | {played} | "
+            f"{d.get('qrl_start_climb', float('nan')):.2f} | {played}"
             f"{d['tdrp_descent']:.2f} | {d['xy_descent']:.2f} | " + " | ".join(cells) + " |"
         )
     text += ["", "## Distribution over layouts", ""]
     for key, label in (
         ("qrl_descent", "qrl descent"),
-        ("qrl_play_descent", "qrl + play descent"),
+        *((f"{PLAY_ENCODERS[p]}_descent", f"{PLAY_LABELS[p]} descent") for p in PLAY_ENCODERS),
         ("tdrp_descent", "tdrp descent"),
         ("xy_descent", "x-y descent"),
         ("qrl_start_climb", "qrl climb from the start"),
-        ("qrl_play_start_climb", "qrl + play climb"),
+        *((f"{PLAY_ENCODERS[p]}_start_climb", f"{PLAY_LABELS[p]} climb") for p in PLAY_ENCODERS),
     ):
         text += _distribution_line(label, [d[key] for d in distances if key in d], climb=key.endswith("climb"))
     text += _outcomes(distances, shaping)
@@ -486,11 +506,11 @@ def _predictions(distances: list, shaping: list) -> list[str]:
     """How well each distance figure predicts the learned-reward arms' success: its rank
     correlation over layouts, with the deterministic and with the training success."""
     text = []
-    for arm in (*(r + family for family in FAMILIES for r in ("qrl", ONLINE)), PLAY + CLIPPED):
+    for arm in (*(r + family for family in FAMILIES for r in ("qrl", ONLINE)), *(p + CLIPPED for p in PLAY_ENCODERS)):
         if arm not in ARMS:
             continue
         # an arm is judged by the figures of its own encoder (the online arm starts from qrl's)
-        figures = PLAY_PREDICTORS if arm.startswith(PLAY) else PREDICTORS
+        figures = play_predictors(reward_of(arm)) if reward_of(arm) in PLAY_ENCODERS else PREDICTORS
         for name, key in (("best.zip evaluated", "evaluated"), ("last-100-episode", "final")):
             success = _per_layout(distances, shaping, arm, key)
             ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances])
@@ -578,7 +598,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "where each arm's best policy ended its evaluation episodes (filled: success): raw PPO white circle, "
         "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
         "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
-        "qrl on demos and random play (clipped) red cross",
+        "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross",
         fontsize=9,
     )
     fig.tight_layout()
@@ -622,15 +642,16 @@ def main() -> None:
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
         # a row from before a figure was added is made again (from the cached encoders: seconds)
-        play = any(arm.startswith(PLAY) for arm in args.arms.split(","))
-        needed = {*PREDICTORS, *(PLAY_PREDICTORS if play else ())}
-        stale = {r["layout"] for r in rows["distance"] if r["layout"] in chosen and not needed <= set(r)}
+        plays = plays_of(args.arms.split(","))
+        needed = {*PREDICTORS, *(f for p in plays for f in play_predictors(p))}
+        stale = {r["layout"]: r for r in rows["distance"] if r["layout"] in chosen and not needed <= set(r)}
         rows["distance"] = [r for r in rows["distance"] if r["layout"] not in stale]
         done = {r["layout"] for r in rows["distance"]}
         for seed in chosen:
-            if seed not in done:
-                rows["distance"].append(distance_row(args.out, seed, scale, play))
-                rows = _saved(store, rows, "distance", replace=stale)
+            if seed not in done:  # a row made again keeps the play figures it had
+                had = [p for p in PLAY_ENCODERS if p not in plays and play_predictors(p)[0] in stale.get(seed, {})]
+                rows["distance"].append(distance_row(args.out, seed, scale, [*plays, *had]))
+                rows = _saved(store, rows, "distance", replace=set(stale))
                 print(json.dumps(rows["distance"][-1]), flush=True)
     if "shaping" in parts:
         done = {(r["layout"], r["arm"], r["seed"]) for r in rows["shaping"]}
