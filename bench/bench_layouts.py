@@ -80,12 +80,16 @@ PLAY = "qrl-play"
 # --ignore-episode-constants`): the play encoder reads the goal, drawn once per episode within
 # the goal cell, as an episode's name, and its landscape swings with each draw (bench/LAYOUTS.md)
 PLAY_IGNORING = "qrl-play-ig"
+# and the demos alone, the encoder blind to the columns no episode changes: which half of the play
+# arm's gain the goal draw is
+QRL_IGNORING = "qrl-ig"
 ARMS = (
     *(r + family for family in FAMILIES for r in REWARDS),
     ONLINE + NARROW,
     ONLINE + CLIPPED,
     PLAY + CLIPPED,
     PLAY_IGNORING + CLIPPED,
+    QRL_IGNORING + CLIPPED,
 )
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
@@ -97,6 +101,7 @@ _REWARD_LABELS = {
     ONLINE: "qrl, updated online",
     PLAY: "qrl on demos and random play",
     PLAY_IGNORING: "qrl on demos and random play, episode constants ignored",
+    QRL_IGNORING: "qrl, episode constants ignored",
 }
 FAMILY_LABELS = {
     "": "",
@@ -195,9 +200,11 @@ def play_data(root: Path, seed: int, scale: Scale) -> Path:
 METHODS = ("qrl", "tdrp")  # the default encoder and the paper's loss
 
 
-def encoder_of(root: Path, seed: int, data, scale: Scale, method: str):
-    """(encoder, fit seconds) of one method on a layout's data, fitted once (bench.lib.cache)."""
-    return fitted(root, f"layout{seed}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
+def encoder_of(root: Path, seed: int, data, scale: Scale, method: str, ignoring: bool = False):
+    """(encoder, fit seconds) of one method on a layout's data, fitted once (bench.lib.cache); with
+    `ignoring`, blind to the columns no episode changes."""
+    config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_episode_constants=ignoring)
+    return fitted(root, f"layout{seed}-{method}" + ("-ig" if ignoring else ""), data, config)
 
 
 def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False):
@@ -274,7 +281,7 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     if arm in (PLAY, PLAY_IGNORING):
         encoder, _ = play_encoder_of(root, seed, scale, ignoring=arm == PLAY_IGNORING)
     else:
-        encoder, _ = encoder_of(root, seed, data, scale, "qrl")
+        encoder, _ = encoder_of(root, seed, data, scale, "qrl", ignoring=arm == QRL_IGNORING)
     return reward_model(encoder, data, "paper", env)
 
 
@@ -554,6 +561,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         ONLINE + CLIPPED: ("D", "springgreen"),
         PLAY + CLIPPED: ("X", "red"),
         PLAY_IGNORING + CLIPPED: ("X", "purple"),
+        QRL_IGNORING + CLIPPED: ("P", "purple"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),
@@ -598,7 +606,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "where each arm's best policy ended its evaluation episodes (filled: success): raw PPO white circle, "
         "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
         "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
-        "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross",
+        "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross;\n"
+        "qrl ignoring episode constants (clipped) purple plus",
         fontsize=9,
     )
     fig.tight_layout()
