@@ -43,9 +43,11 @@ from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.encoder.quality import spearman  # noqa: E402
 from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
-from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
-from tdrp_cli.eval.maze_truth import FreeSpaceGrid  # noqa: E402
+from tdrp_cli.envs.maze import GOAL_NOISE, MazeLayout  # noqa: E402
+from tdrp_cli.eval.maze_truth import FreeSpaceGrid, maze_observations  # noqa: E402
 from tdrp_cli.eval.metrics import evaluate, goal_centres, maze_truth  # noqa: E402
+from tdrp_cli.eval.plots import Landscape, plot_landscapes  # noqa: E402
+from tdrp_cli.goals import goal_distance  # noqa: E402
 from tdrp_cli.rl.presets import MAZE, SQUASHED_MEAN_CLIP, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
 from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
@@ -207,12 +209,12 @@ def encoder_of(root: Path, seed: int, data, scale: Scale, method: str, ignoring:
     return fitted(root, f"layout{seed}-{method}" + ("-ig" if ignoring else ""), data, config)
 
 
-def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False):
+def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False, cached_only: bool = False):
     """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once; with
-    `ignoring`, blind to the columns no episode changes."""
+    `ignoring`, blind to the columns no episode changes (`cached_only`: None where not fitted)."""
     data = load_dataset([training_data(root, seed, scale), play_data(root, seed, scale)])
     config = FitConfig(method="qrl", step=25, epochs=scale.fit_epochs, ignore_episode_constants=ignoring)
-    return fitted(root, f"layout{seed}-{PLAY_IGNORING if ignoring else PLAY}", data, config)
+    return fitted(root, f"layout{seed}-{PLAY_IGNORING if ignoring else PLAY}", data, config, cached_only)
 
 
 # the distance figures whose rank correlation with the qrl arms' success the report gives
@@ -368,7 +370,10 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "the start's distance, the distance must rise from its floor to reach the goal by the lowest pass; 0 when "
         "from everywhere there some path to the goal only descends. Play: qrl fitted on the "
         f"demos plus {scale.play_episodes} random-policy episodes from random starts (`collect --policy random`), "
-        "the goal set still the demos'.",
+        "the goal set still the demos'. ig (`fit-encoder --ignore-episode-constants`): the encoder blind to the "
+        "columns no episode changes, here the goal PointMaze draws once per episode; the play encoders read that "
+        "draw as an episode's name, and their figures below (eval-encoder's, the goal at the cell's centre, the "
+        "goal set from the held-out episodes) swing with it.",
         "",
         "## Per layout",
         "",
@@ -420,6 +425,9 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         f"![landscapes of the qrl distance over every layout, with where each arm's policy ended](results/{png.name})",
         "",
     ]
+    draws = out.parent / "results" / "layouts-goal-draws.png"
+    if goal_draw_figure(root, scale, draws):
+        text += [f"![the play encoders' landscape at three goal draws, and ignoring it](results/{draws.name})", ""]
     out.write_text("\n".join(text) + "\n")
     print(f"wrote {out}")
 
@@ -613,6 +621,49 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# the layout whose play encoders the goal-draw picture compares, and the draws it shows (the cell's
+# centre, then two corners of the square PointMaze draws from)
+GOAL_DRAW_LAYOUT = 9009
+GOAL_DRAWS = ((0.0, 0.0), (-1.0, 1.0), (1.0, -1.0))
+
+
+def goal_draw_figure(root: Path, scale: Scale, path: Path) -> bool:
+    """The play encoder's distance to its goal set (the demos', as the arm's reward has it) at
+    three goal draws, above the same for the encoder that ignores the draw; False, drawing
+    nothing, unless both are fitted."""
+    seed = GOAL_DRAW_LAYOUT
+    if seed not in scale.layouts:
+        return False
+    found = [play_encoder_of(root, seed, scale, ignoring, cached_only=True) for ignoring in (False, True)]
+    if any(f is None for f in found):
+        return False
+    data, _ = layout_data(root, seed, scale)
+    layout = layout_of(seed, scale)
+    grid = FreeSpaceGrid(layout)
+    start = layout.cell_center(layout.start_cells[0])
+    panels = []
+    for name, (encoder, _) in zip(("qrl + play", "qrl + play, ig"), found, strict=True):
+        centres = goal_centres(encoder, data)
+        for offset in GOAL_DRAWS:
+            goal = grid.goal_xy + GOAL_NOISE * np.array(offset)
+            still = maze_observations(
+                data.meta.obs_names, grid.xy, np.zeros_like(grid.xy), goal, np.random.default_rng(0)
+            )
+            values = goal_distance(encoder.encode(still), centres)
+            title = f"{name}, goal at ({goal[0]:+.2f}, {goal[1]:+.2f}): climb {grid.climb_from(values, start):.2f}"
+            panels.append(Landscape(title, values, descent=grid.descent_fraction(values)))
+    plot_landscapes(
+        grid,
+        panels,
+        path,
+        f"layout {seed}: the distance to the demos' goal set, at rest, for three draws of the goal within its "
+        "cell (PointMaze draws it per episode)\ntop: qrl on demos and random play; bottom: the same ignoring "
+        "the columns no episode changes (fit-encoder --ignore-episode-constants)",
+        columns=len(GOAL_DRAWS),
+    )
+    return True
 
 
 def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> dict:

@@ -46,7 +46,7 @@ from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.encoder.model import Encoder  # noqa: E402
 from tdrp_cli.encoder.objectives import METHODS as OBJECTIVES  # noqa: E402
 from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
-from tdrp_cli.envs.maze import SUCCESS_RADIUS, MazeLayout  # noqa: E402
+from tdrp_cli.envs.maze import GOAL_NOISE, SUCCESS_RADIUS, MazeLayout  # noqa: E402
 from tdrp_cli.eval.metrics import evaluate  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.rl.presets import MAZE  # noqa: E402
@@ -71,7 +71,6 @@ LAYOUTS = BENCH / "layouts"
 SKILL1 = f"maze:{LAYOUTS / 'medium-to-waypoint.txt'}"  # start cell -> waypoint cell (row 3, column 4)
 SKILL2 = f"maze:{LAYOUTS / 'medium-from-waypoint.txt'}"  # waypoint cell -> goal cell
 CHAIN_TASK = "maze:medium"
-GOAL_NOISE = 0.25  # PointMaze moves the goal up to a quarter cell per episode
 
 
 @dataclass(frozen=True)

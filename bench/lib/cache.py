@@ -110,9 +110,12 @@ def collected(
 # ---------------------------------------------------------------- encoders
 
 
-def fitted(root: Path, prefix: str, data: Dataset, config: FitConfig) -> tuple[Encoder, float]:
+def fitted(
+    root: Path, prefix: str, data: Dataset, config: FitConfig, cached_only: bool = False
+) -> tuple[Encoder, float] | None:
     """The encoder `config` fits on `data` (root/encoders/<prefix>-<digest>.pt, keyed by the FitConfig
-    and the data's dataset ids) and the seconds its fit took, fitted first unless it is there."""
+    and the data's dataset ids) and the seconds its fit took, fitted first unless it is there
+    (with `cached_only`, None instead: a report draws what is there and fits nothing)."""
     root = root.resolve()
     shards = [[meta.dataset_id, meta.shard] for meta in data.metas]
     key = digest({"fit": config.to_dict(), "data": shards, "steps": data.num_steps}, root)
@@ -120,6 +123,8 @@ def fitted(root: Path, prefix: str, data: Dataset, config: FitConfig) -> tuple[E
     if path.exists():
         encoder, payload = load_encoder(path)
         return encoder, float(payload["train"]["seconds"])
+    if cached_only:
+        return None
     path.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     encoder = fit_encoder(data, config).encoder

@@ -29,6 +29,7 @@ WALL, FREE, START, GOAL = "#", ".", "S", "G"
 SUCCESS_RADIUS = 0.45  # PointMaze's own success test: ||achieved - goal|| <= 0.45
 CELL_SIZE = 1.0  # PointMaze builds every maze with maze_size_scaling=1
 CONTROL_DT = 0.01  # PointMaze: MuJoCo timestep 0.01 s, frame_skip 1
+GOAL_NOISE = 0.25 * CELL_SIZE  # PointMaze draws each episode's goal uniformly within this of the cell's centre
 Cell = tuple[int, int]
 
 

@@ -39,13 +39,15 @@ def _raster(grid: FreeSpaceGrid, values: np.ndarray) -> np.ndarray:
     return image
 
 
-def plot_landscapes(grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path, suptitle: str = "") -> None:
+def plot_landscapes(
+    grid: FreeSpaceGrid, panels: Sequence[Landscape], path: Path, suptitle: str = "", columns: int | None = None
+) -> None:
     """A distance to the goal as a heat map over the maze's x-y plane, walls drawn, one panel
-    per distance; points whose steepest descent does not reach the goal are hatched, and the
-    minima where those descents end are marked."""
+    per distance (`columns` per row; default: one row up to 5, else 4); points whose steepest
+    descent does not reach the goal are hatched, and the minima where those descents end are marked."""
     rows, cols = grid.layout.shape
     extent = (-cols / 2, cols / 2, -rows / 2, rows / 2)
-    ncols = len(panels) if len(panels) <= 5 else 4
+    ncols = columns or (len(panels) if len(panels) <= 5 else 4)
     nrows = -(-len(panels) // ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols, 4.4 * nrows + 0.4), squeeze=False)
     for ax in axes.flat[len(panels) :]:
