@@ -85,6 +85,10 @@ PLAY_IGNORING = "qrl-play-ig"
 # and the demos alone, the encoder blind to the columns no episode changes: which half of the play
 # arm's gain the goal draw is
 QRL_IGNORING = "qrl-ig"
+# and the ig play encoder's reward in potential form (`shape --form potential`): at the start of
+# 9010 the play encoders' distance falls most for speed toward the goal through the wall (north),
+# not along the path (east); a potential pays for progress alone, so what speed earns, stopping repays
+PLAY_IG_POTENTIAL = "qrl-play-ig-pot"
 ARMS = (
     *(r + family for family in FAMILIES for r in REWARDS),
     ONLINE + NARROW,
@@ -92,6 +96,7 @@ ARMS = (
     PLAY + CLIPPED,
     PLAY_IGNORING + CLIPPED,
     QRL_IGNORING + CLIPPED,
+    PLAY_IG_POTENTIAL + CLIPPED,
 )
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
@@ -104,6 +109,7 @@ _REWARD_LABELS = {
     PLAY: "qrl on demos and random play",
     PLAY_IGNORING: "qrl on demos and random play, episode constants ignored",
     QRL_IGNORING: "qrl, episode constants ignored",
+    PLAY_IG_POTENTIAL: "qrl on demos and random play, episode constants ignored, potential form",
 }
 FAMILY_LABELS = {
     "": "",
@@ -280,11 +286,11 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
-    if arm in (PLAY, PLAY_IGNORING):
-        encoder, _ = play_encoder_of(root, seed, scale, ignoring=arm == PLAY_IGNORING)
+    if arm in (PLAY, PLAY_IGNORING, PLAY_IG_POTENTIAL):
+        encoder, _ = play_encoder_of(root, seed, scale, ignoring=arm != PLAY)
     else:
         encoder, _ = encoder_of(root, seed, data, scale, "qrl", ignoring=arm == QRL_IGNORING)
-    return reward_model(encoder, data, "paper", env)
+    return reward_model(encoder, data, "potential" if arm == PLAY_IG_POTENTIAL else "paper", env)
 
 
 def endings(env: str, policy: Path, episodes: int) -> list[dict]:
@@ -570,6 +576,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         PLAY + CLIPPED: ("X", "red"),
         PLAY_IGNORING + CLIPPED: ("X", "purple"),
         QRL_IGNORING + CLIPPED: ("P", "purple"),
+        PLAY_IG_POTENTIAL + CLIPPED: ("v", "purple"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),
@@ -615,7 +622,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
         "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
         "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross;\n"
-        "qrl ignoring episode constants (clipped) purple plus",
+        "qrl ignoring episode constants (clipped) purple plus, play ig in potential form purple triangle",
         fontsize=9,
     )
     fig.tight_layout()
