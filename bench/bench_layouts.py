@@ -89,6 +89,16 @@ QRL_IGNORING = "qrl-ig"
 # 9010 the play encoders' distance falls most for speed toward the goal through the wall (north),
 # not along the path (east); a potential pays for progress alone, so what speed earns, stopping repays
 PLAY_IG_POTENTIAL = "qrl-play-ig-pot"
+# and the ig play encoder blind to the velocities too (`--ignore-columns`): a distance of position
+# alone, as the true one is, so speed in any direction earns nothing
+PLAY_XY = "qrl-play-xy"
+VELOCITIES = ("observation[2]", "observation[3]")  # PointMaze's observation: x, y, vx, vy
+# each play encoder's fit options beside qrl's defaults (its reward's name is its cache prefix)
+PLAY_FITS = {
+    PLAY: {},
+    PLAY_IGNORING: {"ignore_episode_constants": True},
+    PLAY_XY: {"ignore_episode_constants": True, "ignore_columns": VELOCITIES},
+}
 ARMS = (
     *(r + family for family in FAMILIES for r in REWARDS),
     ONLINE + NARROW,
@@ -97,6 +107,7 @@ ARMS = (
     PLAY_IGNORING + CLIPPED,
     QRL_IGNORING + CLIPPED,
     PLAY_IG_POTENTIAL + CLIPPED,
+    PLAY_XY + CLIPPED,
 )
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
@@ -110,6 +121,7 @@ _REWARD_LABELS = {
     PLAY_IGNORING: "qrl on demos and random play, episode constants ignored",
     QRL_IGNORING: "qrl, episode constants ignored",
     PLAY_IG_POTENTIAL: "qrl on demos and random play, episode constants ignored, potential form",
+    PLAY_XY: "qrl on demos and random play, position only",
 }
 FAMILY_LABELS = {
     "": "",
@@ -215,12 +227,12 @@ def encoder_of(root: Path, seed: int, data, scale: Scale, method: str, ignoring:
     return fitted(root, f"layout{seed}-{method}" + ("-ig" if ignoring else ""), data, config)
 
 
-def play_encoder_of(root: Path, seed: int, scale: Scale, ignoring: bool = False, cached_only: bool = False):
-    """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once; with
-    `ignoring`, blind to the columns no episode changes (`cached_only`: None where not fitted)."""
+def play_encoder_of(root: Path, seed: int, scale: Scale, play: str = PLAY, cached_only: bool = False):
+    """(encoder, fit seconds) of qrl on a layout's demos and its random play, fitted once, with
+    the `play` reward's fit options (PLAY_FITS; `cached_only`: None where not fitted)."""
     data = load_dataset([training_data(root, seed, scale), play_data(root, seed, scale)])
-    config = FitConfig(method="qrl", step=25, epochs=scale.fit_epochs, ignore_episode_constants=ignoring)
-    return fitted(root, f"layout{seed}-{PLAY_IGNORING if ignoring else PLAY}", data, config, cached_only)
+    config = FitConfig(method="qrl", step=25, epochs=scale.fit_epochs, **PLAY_FITS[play])
+    return fitted(root, f"layout{seed}-{play}", data, config, cached_only)
 
 
 # the distance figures whose rank correlation with the qrl arms' success the report gives
@@ -261,7 +273,7 @@ def distance_row(root: Path, seed: int, scale: Scale, plays: list[str]) -> dict:
     row = {"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)}
     encoders = {method: encoder_of(root, seed, data, scale, method) for method in METHODS}
     for play in plays:
-        encoders[PLAY_ENCODERS[play]] = play_encoder_of(root, seed, scale, ignoring=play == PLAY_IGNORING)
+        encoders[PLAY_ENCODERS[play]] = play_encoder_of(root, seed, scale, play)
     for name, (encoder, seconds) in encoders.items():
         report = evaluate(encoder, held, layout)
         row |= {f"{name}_{key}": report[figure] for key, figure in DISTANCE_FIGURES.items()}
@@ -286,8 +298,8 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
-    if arm in (PLAY, PLAY_IGNORING, PLAY_IG_POTENTIAL):
-        encoder, _ = play_encoder_of(root, seed, scale, ignoring=arm != PLAY)
+    if arm in (*PLAY_FITS, PLAY_IG_POTENTIAL):
+        encoder, _ = play_encoder_of(root, seed, scale, PLAY_IGNORING if arm == PLAY_IG_POTENTIAL else arm)
     else:
         encoder, _ = encoder_of(root, seed, data, scale, "qrl", ignoring=arm == QRL_IGNORING)
     return reward_model(encoder, data, "potential" if arm == PLAY_IG_POTENTIAL else "paper", env)
@@ -577,6 +589,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         PLAY_IGNORING + CLIPPED: ("X", "purple"),
         QRL_IGNORING + CLIPPED: ("P", "purple"),
         PLAY_IG_POTENTIAL + CLIPPED: ("v", "purple"),
+        PLAY_XY + CLIPPED: ("X", "lime"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),
@@ -622,7 +635,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
         "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
         "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross;\n"
-        "qrl ignoring episode constants (clipped) purple plus, play ig in potential form purple triangle",
+        "qrl ignoring episode constants (clipped) purple plus, play ig in potential form purple triangle,\n"
+        "play, position only, lime cross",
         fontsize=9,
     )
     fig.tight_layout()
@@ -643,7 +657,7 @@ def goal_draw_figure(root: Path, scale: Scale, path: Path) -> bool:
     seed = GOAL_DRAW_LAYOUT
     if seed not in scale.layouts:
         return False
-    found = [play_encoder_of(root, seed, scale, ignoring, cached_only=True) for ignoring in (False, True)]
+    found = [play_encoder_of(root, seed, scale, play, cached_only=True) for play in (PLAY, PLAY_IGNORING)]
     if any(f is None for f in found):
         return False
     data, _ = layout_data(root, seed, scale)

@@ -81,6 +81,13 @@ def fit_encoder_command(
             "drawn once per episode): they can only tell episodes apart. Recorded in the encoder file."
         ),
     ] = False,
+    ignore_columns: Annotated[
+        str,
+        typer.Option(
+            help="Observation columns phi leaves out, by name, comma-separated (a name the data lacks: the "
+            "error lists them all). Recorded in the encoder file."
+        ),
+    ] = "",
     drop_nonfinite: DropNonFiniteOpt = False,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
@@ -105,6 +112,7 @@ def fit_encoder_command(
         only_success=only_success,
         method=method,
         ignore_episode_constants=ignore_episode_constants,
+        ignore_columns=tuple(c.strip() for c in ignore_columns.split(",") if c.strip()),
     )
     init_from_env()
     try:

@@ -26,7 +26,7 @@ from tdrp_cli.encoder.objectives import DEFAULT_METHOD, DEFAULT_STEP, Objective,
 from tdrp_cli.errors import DatasetError, OptionError
 
 # fields FitConfig gained after encoders were in use, with the default that is the old behaviour
-ADDED_LATER = {"ignore_episode_constants": False}
+ADDED_LATER = {"ignore_episode_constants": False, "ignore_columns": ()}
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,7 @@ class FitConfig:
     only_success: bool = False
     method: str = DEFAULT_METHOD
     ignore_episode_constants: bool = False  # phi ignores the columns no training episode changes
+    ignore_columns: tuple[str, ...] = ()  # and these, by observation name (a maze's velocities, say)
 
     def __post_init__(self) -> None:
         method = objectives.method(self.method)
@@ -79,7 +80,8 @@ class FitConfig:
         """As recorded in encoder files and cache keys; a field added later is left out at its
         default, so a fit made before it existed is recorded, and keyed, as it was."""
         record = {**asdict(self), "hidden": list(self.hidden)}
-        return {k: v for k, v in record.items() if k not in ADDED_LATER or v != ADDED_LATER[k]}
+        record = {k: v for k, v in record.items() if k not in ADDED_LATER or v != ADDED_LATER[k]}
+        return record | ({"ignore_columns": list(self.ignore_columns)} if self.ignore_columns else {})
 
 
 def split_episodes(data: Dataset, config: FitConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +113,14 @@ class Trainer:
     """One encoder, its optimiser and its data; `run` does the epochs."""
 
     def __init__(
-        self, config: FitConfig, train: EpisodeStates, val: EpisodeStates | None, encoder: Encoder | None = None
+        self,
+        config: FitConfig,
+        train: EpisodeStates,
+        val: EpisodeStates | None,
+        encoder: Encoder | None = None,
+        named: tuple[int, ...] = (),
     ):
+        """`named`: the columns `config.ignore_columns` names (fit_encoder finds them in the data)."""
         self.config = config
         self.method = objectives.method(config.method)
         self.train, self.val = train, val
@@ -122,7 +130,10 @@ class Trainer:
         if encoder is None:
             kind = "mlp" if self.method.trains else "identity"
             obs_dim = train.states.shape[1]
-            ignored = self._episode_constants(train) if config.ignore_episode_constants else ()
+            constants = self._episode_constants(train) if config.ignore_episode_constants else ()
+            ignored = tuple(sorted({*constants, *named}))
+            if len(ignored) == train.states.shape[1]:
+                raise OptionError("--ignore-columns and --ignore-episode-constants leave phi no column to read")
             encoder = Encoder(EncoderConfig(obs_dim, config.dim, config.hidden, config.activation, kind, ignored))
             encoder.set_normaliser(*self._moments(train.states))
         self.encoder = encoder  # given: keep training it (online TDRP), normaliser unchanged
@@ -165,10 +176,7 @@ class Trainer:
         varies = torch.from_numpy(train.varying_columns().astype(np.int64))
         if self.world > 1:
             dist.all_reduce(varies, op=dist.ReduceOp.MAX)
-        constant = tuple(int(i) for i in np.flatnonzero(varies.numpy() == 0))
-        if len(constant) == train.states.shape[1]:
-            raise DatasetError("--ignore-episode-constants: no observation column changes within an episode")
-        return constant
+        return tuple(int(i) for i in np.flatnonzero(varies.numpy() == 0))
 
     def _all_max(self, value: int) -> int:
         if self.world == 1:
@@ -237,6 +245,15 @@ class FitResult:
     val_episodes: np.ndarray
 
 
+def named_columns(data: Dataset, config: FitConfig) -> tuple[int, ...]:
+    """The indices of the observation columns `--ignore-columns` names; an unknown name is an error."""
+    names = list(data.meta.obs_names)
+    unknown = [c for c in config.ignore_columns if c not in names]
+    if unknown:
+        raise OptionError(f"--ignore-columns: {', '.join(unknown)} not among the data's columns ({', '.join(names)})")
+    return tuple(names.index(c) for c in config.ignore_columns)
+
+
 def fit_encoder(data: Dataset, config: FitConfig, on_epoch: Callable[[EpochReport], None] | None = None) -> FitResult:
     """Train phi on `data`. Under torchrun each rank trains on its share of the episodes."""
     train_episodes, val_episodes = split_episodes(data, config)
@@ -245,6 +262,6 @@ def fit_encoder(data: Dataset, config: FitConfig, on_epoch: Callable[[EpochRepor
     if len(mine) == 0:
         raise DatasetError(f"{len(train_episodes)} training episodes cannot be split across {world} ranks")
     val = EpisodeStates.from_dataset(data, val_episodes) if len(val_episodes) else None
-    trainer = Trainer(config, EpisodeStates.from_dataset(data, mine), val)
+    trainer = Trainer(config, EpisodeStates.from_dataset(data, mine), val, named=named_columns(data, config))
     history = trainer.run(on_epoch)
     return FitResult(trainer.encoder, history, trainer.updates, train_episodes, val_episodes)

@@ -64,7 +64,7 @@ def fit_and_save(
     }
     if last is not None and last.val_loss is not None:
         metrics["val_loss"] = last.val_loss
-    if config.ignore_episode_constants:  # which columns phi was made blind to, by name
+    if config.ignore_episode_constants or config.ignore_columns:  # which columns phi is blind to, by name
         metrics["ignored_columns"] = [data.meta.obs_names[i] for i in result.encoder.config.ignored]
     if len(result.val_episodes):
         held = held_out_figures(result.encoder, data.subset(result.val_episodes), seed=config.seed)
