@@ -258,9 +258,10 @@ def test_windows_stay_inside_episodes_and_a_short_episode_gives_one_padded(trim)
     assert short.shape == ((1, 3) if trim else (1, 16)) and valid.all() == trim
 
 
-def test_ignore_episode_constants_makes_phi_blind_to_the_goal_draw(tiny_dataset, tmp_path):
-    """The maze's goal is drawn once per episode: with the option phi, its file, its reward model's
-    numpy forward pass and its raw view all ignore it; without it nothing is recorded."""
+def test_ignored_columns_leave_phi_blind_to_them(tiny_dataset, tmp_path):
+    """The maze's goal is drawn once per episode: with --ignore-episode-constants phi, its file, its
+    reward model's numpy forward pass and its raw view all ignore it; --ignore-columns names more;
+    without either nothing is recorded."""
     ignoring = tmp_path / "ignoring.pt"
     fit = ["fit-encoder", tiny_dataset, "--epochs", "1", "--hidden", "32", "--dim", "8", "--json"]
     result = run_tdrp(*fit, "-o", ignoring, "--ignore-episode-constants")
@@ -288,6 +289,12 @@ def test_ignore_episode_constants_makes_phi_blind_to_the_goal_draw(tiny_dataset,
     recorded = torch.load(plain, weights_only=True)
     assert "ignored" not in recorded["config"] and "ignore_episode_constants" not in recorded["train"]
     assert load_encoder(plain)[0].config.ignored == ()
+    velocity = tmp_path / "velocity.pt"
+    named = run_tdrp(*fit, "-o", velocity, "--ignore-columns", "observation[2], observation[3]")
+    assert named.code == 0 and named.json()["ignored_columns"] == ["observation[2]", "observation[3]"]
+    unknown = run_tdrp(*fit, "-o", tmp_path / "unknown.pt", "--ignore-columns", "observation[2],speed")
+    assert unknown.code == 2 and "--ignore-columns: speed not among" in unknown.error_line()
+    assert not (tmp_path / "unknown.pt").exists()
     for bad, problem in (([99], "must be some, not all"), (["x"], "not a list of column indices")):
         broken = tmp_path / f"broken-{bad[0]}.pt"
         torch.save({**payload, "config": {**payload["config"], "ignored": bad}}, broken)
