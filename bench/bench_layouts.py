@@ -82,8 +82,8 @@ PLAY = "qrl-play"
 # --ignore-episode-constants`): the play encoder reads the goal, drawn once per episode within
 # the goal cell, as an episode's name, and its landscape swings with each draw (bench/LAYOUTS.md)
 PLAY_IGNORING = "qrl-play-ig"
-# and the demos alone, the encoder blind to the columns no episode changes: which half of the play
-# arm's gain the goal draw is
+# and the demos alone, the encoder blind to the columns no episode changes: whether ignoring the
+# goal draw helps without play (it did not: the start cell's corners need play's data)
 QRL_IGNORING = "qrl-ig"
 # and the ig play encoder's reward in potential form (`shape --form potential`): at the start of
 # 9010 the play encoders' distance falls most for speed toward the goal through the wall (north),
