@@ -11,6 +11,7 @@ import pytest
 import torch
 from conftest import ENV, TINY_PPO, run_tdrp
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from tdrp_cli.data.reader import load_dataset
@@ -102,6 +103,7 @@ def test_the_upper_level_reads_the_true_reward_and_leaves_the_policy(tiny_models
     bipars = Bipars(10, BiparsOptions(), TINY, seed=0)
     env = bipars.observed(ShapedReward(DummyVecEnv([lambda: make_env(ENV)] * 2), shaping), shaping)
     model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=1, seed=0, policy_kwargs={"net_arch": [32]})
+    model.set_logger(Logger(None, []))  # SB3's default logger would leave a directory in the system temp dir
     callback = BiparsCallback(bipars, env)
     initial = copy.deepcopy(bipars.state())
     model.learn(total_timesteps=1, callback=callback)  # one rollout of 64 steps in 2 envs
