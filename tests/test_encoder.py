@@ -281,7 +281,9 @@ def test_ignored_columns_leave_phi_blind_to_them(tiny_dataset, tmp_path):
     centres = torch.from_numpy(encoder.encode(obs[:3]))
     frozen = FrozenDistance(encoder, centres)
     assert np.allclose(frozen(moved), frozen(obs), atol=1e-5)
-    assert np.allclose(frozen(moved), goal_distance(encoder.encode(moved), centres.numpy()), atol=1e-4)
+    # the numpy pass expands ||h - c||^2, so at the centres themselves (d = 0) it keeps only about
+    # sqrt(float32 eps) * |h|: a few 1e-4 here
+    assert np.allclose(frozen(moved), goal_distance(encoder.encode(moved), centres.numpy()), atol=1e-3)
     raw = raw_view(encoder).encode(moved)
     assert (raw[:, goal] == 0).all() and (raw[:, [i for i in range(len(names)) if i not in goal]] != 0).any()
     plain = tmp_path / "plain.pt"
@@ -300,3 +302,23 @@ def test_ignored_columns_leave_phi_blind_to_them(tiny_dataset, tmp_path):
         torch.save({**payload, "config": {**payload["config"], "ignored": bad}}, broken)
         result = run_tdrp("eval-encoder", broken, tiny_dataset)
         assert result.code == 2 and str(broken) in result.error_line() and problem in result.error_line(), result.stderr
+
+
+def test_an_encoder_that_ignores_nothing_computes_as_before_the_mask():
+    """The column mask must not move a bit where it masks nothing: goal centres, reward models and
+    every cache keyed by them depend on phi's exact floats (s / std and s * (1 / std) differ in the
+    last bit, which changed the key of a robosuite run of hours)."""
+    generator = torch.Generator().manual_seed(0)
+    encoder = Encoder(EncoderConfig(obs_dim=6, dim=4, hidden=(16,)))
+    obs = torch.randn(200, 6, generator=generator) * 3 + 1
+    encoder.set_normaliser(obs.mean(0).numpy(), obs.std(0).numpy())
+    assert torch.equal(encoder.normalise(obs), (obs - encoder.obs_mean) / encoder.obs_std)
+    folded = FrozenDistance(encoder, torch.zeros(1, 4)).layers[0][0]
+    with torch.no_grad():
+        expected = (encoder.net[0].weight.double() / encoder.obs_std.double()).T.float().numpy()
+    assert np.array_equal(folded, expected)
+    masked = Encoder(EncoderConfig(obs_dim=6, dim=4, hidden=(16,), ignored=(2,)))
+    masked.load_state_dict(encoder.state_dict())
+    kept = [0, 1, 3, 4, 5]
+    assert torch.equal(masked.normalise(obs)[:, kept], encoder.normalise(obs)[:, kept])
+    assert not masked.normalise(obs)[:, 2].any()

@@ -94,12 +94,11 @@ class Encoder(nn.Module):
         self.obs_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.obs_std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
-    def input_scale(self) -> torch.Tensor:
-        """What each centred column is multiplied by: 1/std, 0 where the column is ignored."""
-        return self.obs_keep / self.obs_std
-
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.obs_mean) * self.input_scale()
+        """(s - mean) / std, then the ignored columns zeroed. Divided, then masked (times 1.0 is
+        exact), so an encoder that ignores nothing computes bit for bit what it did before the
+        mask existed: goal centres, and the bench caches keyed by them, stay the same."""
+        return (obs - self.obs_mean) / self.obs_std * self.obs_keep
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(self.normalise(obs))

@@ -19,12 +19,13 @@ class FrozenDistance:
 
     def __init__(self, encoder: Encoder, centres: torch.Tensor):
         with torch.no_grad():
-            mean, scale = encoder.obs_mean.double(), encoder.input_scale().double()
+            # Encoder.normalise folded into the first layer, in its order: divided by std, then masked
+            mean, std, keep = encoder.obs_mean.double(), encoder.obs_std.double(), encoder.obs_keep.double()
             layers = [m for m in encoder.net.modules() if isinstance(m, torch.nn.Linear)]
-            if not layers:  # the identity encoder: phi(s) = (s - mean) * scale
-                weights = [(torch.diag(scale), -mean * scale)]
+            if not layers:  # the identity encoder: phi(s) = (s - mean) / std, masked
+                weights = [(torch.diag(1.0 / std * keep), -mean / std * keep)]
             else:
-                first = layers[0].weight.double() * scale
+                first = layers[0].weight.double() / std * keep
                 weights = [(first, layers[0].bias.double() - first @ mean)]
                 weights += [(layer.weight.double(), layer.bias.double()) for layer in layers[1:]]
             self.layers = [(w.T.float().numpy().copy(), b.float().numpy().copy()) for w, b in weights]
