@@ -48,6 +48,7 @@ import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, fitted, run_entry, trained  # noqa: E402
 from bench.lib.curves import at, on_grid  # noqa: E402
+from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.envs import parse_env_spec  # noqa: E402
@@ -340,6 +341,56 @@ def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
     plt.close(fig)
 
 
+STALL_EPISODES = 3  # deterministic episodes of each reward-model arm's policy in the stall figure
+
+
+def stall_policy(run: RunDir) -> tuple[Path, str] | None:
+    """The policy a stall figure rolls out, and what it is: the final one once the run has one,
+    else its newest checkpoint (a run under way)."""
+    if run.policy.is_file():
+        return run.policy, "final"
+    latest = run.latest_checkpoint()
+    return (latest, f"at {int(latest.name.split('_')[1]) / 1000:.0f}k") if latest else None
+
+
+def stalls(root: Path, task: str, arms: list[Arm], scale: Scale) -> list[Stall]:
+    """Seed 0 of every reward-model arm that has a policy, rolled out (cached) and seen by its reward
+    model (an online arm's newest one), after the demos; [] when no such arm has begun."""
+    models = reward_models(root, task, scale, arms)
+    found = []
+    for arm in (a for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)):
+        model = arm_reward(models, arm)
+        run, _ = run_entry(root, _prefix(task, arm, 0), model, **run_config(task, arm, 0, scale, root))
+        policy = stall_policy(run) if run.path.is_dir() else None
+        if policy is None:
+            continue
+        if arm.online and run.online_reward.is_file():
+            model = RewardModel.load(run.online_reward)
+        episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
+        found.append((arm, model, policy[1], load_dataset(episodes)))
+    if not found:
+        return []
+    demos = load_dataset(demos_of(root, task, scale))
+    lines = [demos_stall(found[0][1], demos, STALL_EPISODES)]
+    return lines + [stall_of(f"{arm.label}, seed 0, {what}", model, demos, data) for arm, model, what, data in found]
+
+
+def stall_lines(found: list[Stall]) -> list[str]:
+    """One line per policy: where its episodes end in its model's distance and how far off the demos."""
+    demos = found[0]
+    lines = [
+        f"Where the policies stall ({STALL_EPISODES} deterministic episodes each; distances are medians over "
+        f"each episode's second half): the demos' own states lie {demos.end_off_demos():.2f} from the other "
+        "demos' nearest state (normalised units)."
+    ]
+    for stall in found[1:]:
+        lines.append(
+            f"- {stall.label}: {sum(stall.success)} of {len(stall.success)} succeed; the learned distance ends at "
+            f"{stall.end_fraction():.0%} of the start's, {stall.end_off_demos():.2f} from the nearest demo state."
+        )
+    return lines
+
+
 def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Path, command: str) -> None:
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     text = [
@@ -368,6 +419,11 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
             text += [*table, "", f"![{task}](results/{png.name})", ""]
         else:
             text += [*table, ""]
+        found = stalls(root, task, arms, scale)
+        if found:
+            picture = png.with_name(f"robosuite-{task.lower()}-stall.png")
+            stall_figure(f"robosuite {task}: the reward model's distance along the policies' episodes", found, picture)
+            text += [*stall_lines(found), "", f"![{task} stalls](results/{picture.name})", ""]
     out.write_text("\n".join(text) + "\n")
     print(f"wrote {out}")
 

@@ -32,6 +32,10 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
     assert (tmp_path / "results" / "robosuite-door.png").read_bytes()[:4] == b"\x89PNG"
+    # where the reward-model arm's policy ends, in its distance and off the demos, and its picture
+    (stall,) = [line for line in text.splitlines() if line.startswith("- SAC, reward model (qrl), seed 0, final:")]
+    assert "of 3 succeed" in stall and "from the nearest demo state" in stall, stall
+    assert (tmp_path / "results" / "robosuite-door-stall.png").read_bytes()[:4] == b"\x89PNG"
     started = time.perf_counter()
     again = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert again.returncode == 0, again.stderr[-3000:]

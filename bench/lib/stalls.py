@@ -1,0 +1,96 @@
+"""Where a policy stalls under a reward model: the model's distance along the policy's own episodes,
+beside how far those states are from any state of the demos the encoder was fitted on.
+
+A learned distance is only constrained where the data has transitions; off the demos it
+extrapolates, and a policy that maximises the shaped reward finds whatever minimum the
+extrapolation left there. Two figures say which case a stall is: the distance it stalls at (a
+fraction of its start: a false minimum when it is low and no success follows), and its distance to
+the nearest demo state, in the encoder's normalised units, against the demos' own (each demo
+episode against the others: how far apart states of the same manifold are).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from sklearn.neighbors import NearestNeighbors
+
+from tdrp_cli.data.reader import Dataset
+from tdrp_cli.reward.model import RewardModel
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A set of episodes under one reward model: per episode, the learned distance and the
+    distance to the nearest demo state at every step, and whether it succeeded."""
+
+    label: str
+    distance: list[np.ndarray]
+    off_demos: list[np.ndarray]
+    success: list[bool]
+
+    def end_fraction(self) -> float:
+        """The median over episodes of the last half's median distance, as a fraction of the start's."""
+        return float(np.median([np.median(d[len(d) // 2 :]) / max(d[0], 1e-9) for d in self.distance]))
+
+    def end_off_demos(self) -> float:
+        """The median over episodes of the last half's median distance to the nearest demo state."""
+        return float(np.median([np.median(o[len(o) // 2 :]) for o in self.off_demos]))
+
+
+def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return model.encoder.normalise(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+
+def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) -> Stall:
+    """`episodes` (a policy's) seen by `model` and measured against every state of `demos`."""
+    nearest = NearestNeighbors(n_neighbors=1).fit(_normalised(model, demos.obs))
+    distance, off = [], []
+    for e in range(episodes.num_episodes):
+        obs = episodes.obs[episodes.episode_slice(e)]
+        distance.append(model.distance(obs))
+        off.append(nearest.kneighbors(_normalised(model, obs))[0][:, 0])
+    return Stall(label, distance, off, [bool(s) for s in episodes.episode_success])
+
+
+def demos_stall(model: RewardModel, demos: Dataset, count: int = 3) -> Stall:
+    """The first `count` successful demo episodes, each measured against the other demos only."""
+    chosen = [e for e in range(demos.num_episodes) if demos.episode_success[e]][:count]
+    episode_of_step = np.repeat(np.arange(demos.num_episodes), demos.episode_lengths)
+    distance, off = [], []
+    for e in chosen:
+        others = NearestNeighbors(n_neighbors=1).fit(_normalised(model, demos.obs[episode_of_step != e]))
+        obs = demos.obs[demos.episode_slice(e)]
+        distance.append(model.distance(obs))
+        off.append(others.kneighbors(_normalised(model, obs))[0][:, 0])
+    return Stall("expert demos (each against the others)", distance, off, [True] * len(chosen))
+
+
+def stall_figure(title: str, stalls: list[Stall], path) -> None:
+    """Two panels over env steps: the learned distance, and the distance to the nearest demo state."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, stall in enumerate(stalls):
+        colour = "0.5" if k == 0 else colours[(k - 1) % len(colours)]
+        for i, (d, o) in enumerate(zip(stall.distance, stall.off_demos, strict=True)):
+            label = stall.label if i == 0 else None
+            style = "-" if stall.success[i] else "--"
+            axes[0].plot(d, style, color=colour, lw=1, label=label)
+            axes[1].plot(o, style, color=colour, lw=1, label=label)
+    # a perturbed start can lie far from every other demo: its first steps would flatten the rest
+    top = max(np.percentile(o, 99) for stall in stalls for o in stall.off_demos)
+    axes[1].set_ylim(0, 1.15 * top)
+    axes[0].set_ylabel("learned distance to the goal set")
+    axes[1].set_ylabel("distance to the nearest demo state (normalised)")
+    for ax in axes:
+        ax.set_xlabel("env step")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{title}\n(solid: success, dashed: failure)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
