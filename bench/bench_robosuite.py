@@ -350,7 +350,7 @@ def stall_policy(run: RunDir) -> tuple[Path, str] | None:
     if run.policy.is_file():
         return run.policy, "final"
     latest = run.latest_checkpoint()
-    return (latest, f"at {int(latest.name.split('_')[1]) / 1000:.0f}k") if latest else None
+    return (latest, f"at {RunDir.checkpoint_steps(latest) / 1000:.0f}k") if latest else None
 
 
 def stalls(root: Path, task: str, arms: list[Arm], scale: Scale) -> list[Stall]:

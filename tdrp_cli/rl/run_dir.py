@@ -126,6 +126,12 @@ class RunDir:
         """A run that wrote its summary and was not interrupted."""
         return self.summary.is_file() and not json.loads(self.summary.read_text()).get("interrupted", False)
 
+    @staticmethod
+    def checkpoint_steps(path: Path) -> int | None:
+        """The env steps a checkpoint was written at, from its name; None for another file."""
+        m = _CHECKPOINT.match(path.name)
+        return int(m.group(2)) if m else None
+
     def latest_checkpoint(self) -> Path | None:
         """The newest complete checkpoint of this run's learner (off-policy: with its replay buffer)."""
         found, buffered = [], self.algo in OFF_POLICY
