@@ -9,7 +9,9 @@ where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a
 - SAC with the sparse reward, with the reward model, and with robosuite's hand-written dense reward
   (`reward_shaping=True`): a reward learned from demos against one written by hand;
 - PPO (the paper's Table 3 preset) with the sparse reward and with the reward model;
-- SAC with a reward model from the paper's loss (`--method tdrp`), one seed.
+- SAC with a reward model from the paper's loss (`--method tdrp`), one seed;
+- SAC with the two answers to the offline model's false minimum on Door, one seed each: the model
+  updated online (Algorithm 1), and qrl fitted on the demos beside random play from their starts.
 
 Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
 then the mean), env steps to the first success and to 50%, deterministic evaluation of the best
@@ -73,7 +75,7 @@ class Arm:
     key: str  # cache prefix and report id
     label: str
     algo: str  # ppo | sac
-    reward: str  # sparse | model | dense | model-tdrp
+    reward: str  # sparse | dense | a reward model (ENCODER_OF: model, model-tdrp, model-play)
     seeds: int | None = None  # None: the task's seeds
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
 
@@ -83,6 +85,9 @@ ARMS = (
     # the offline model's Door policy parks at a false minimum the demos never visit (README): online
     # updates on the policy's own episodes are the paper's answer, measured right after it
     Arm("sac-model-online", "SAC, reward model (qrl), updated online", "sac", "model", seeds=1, online=True),
+    # the same false minimum answered offline: random play from the demos' own starts shows qrl
+    # where the arm goes when it leaves the demos, and that no path leads back (README)
+    Arm("sac-model-play", "SAC, reward model (qrl on demos and random play)", "sac", "model-play", seeds=1),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
@@ -100,6 +105,10 @@ class Scale:
     # visit (the gripper 37 cm below the handle) at 25% of the start's distance, a false minimum
     # SAC parked at for 200k steps; fitted on demos from perturbed starts, 82% (README)
     demo_noise: float = 0.3
+    # random-action episodes from the first demos' own starts (same seeds: same object placement
+    # and joints), for the play reward model; from other starts, qrl told play episodes from demos
+    # by their start alone (the door's placement), as the maze's encoders did by the goal draw
+    play_episodes: int = 60
     seeds: dict | None = None  # task -> seeds
     eval_episodes: int = 20
     checkpoint_every: int = 25_000
@@ -122,6 +131,7 @@ class Scale:
             steps=300,
             demos=2,
             demo_noise=0.05,  # two demos of 150 steps: from farther starts the expert may not finish
+            play_episodes=2,
             seeds={"Door": 1, "Lift": 1},
             eval_episodes=1,
             checkpoint_every=150,
@@ -138,30 +148,49 @@ def env_of(task: str, scale: Scale, dense: bool = False) -> str:
     return f"robosuite:{task}" + ("?" + "&".join(options) if options else "")
 
 
+def demo_env(task: str, scale: Scale) -> str:
+    """The env the demos (and the play) are recorded in: the task's, from perturbed starts."""
+    return str(parse_env_spec(env_of(task, scale)).with_options(initialization_noise=str(scale.demo_noise)))
+
+
+DEMO_SEED = 0
+
+
 def demos_of(root: Path, task: str, scale: Scale) -> Path:
     """The task's expert demos (recorded once, bench.lib.cache), from perturbed starts."""
-    env = parse_env_spec(env_of(task, scale)).with_options(initialization_noise=str(scale.demo_noise))
-    return collected(root, f"{task}-expert", str(env), "expert", scale.demos, seed=0)
+    return collected(root, f"{task}-expert", demo_env(task, scale), "expert", scale.demos, seed=DEMO_SEED)
 
 
-ENCODER_OF = {"model": "qrl", "model-tdrp": "tdrp"}  # the encoder method behind each reward-model arm
+def play_of(root: Path, task: str, scale: Scale) -> Path:
+    """Random actions from the first `play_episodes` demos' starts (the demos' seed: the same resets)."""
+    return collected(root, f"{task}-play", demo_env(task, scale), "random", scale.play_episodes, seed=DEMO_SEED)
+
+
+# the encoder behind each reward-model arm: (cache name, method, fitted on random play too)
+ENCODER_OF = {
+    "model": ("qrl", "qrl", False),
+    "model-tdrp": ("tdrp", "tdrp", False),
+    "model-play": ("qrl-play", "qrl", True),
+}
 
 
 def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[str, RewardModel]:
     """The task's reward models that `arms` use, by encoder method, made as `fit-encoder`, `goals`,
     `shape` make them: lambda from Table 2 where it has the task, else the maze's rule,
     lambda * d(s_0) = 0.5."""
-    methods = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
-    if not methods:
+    encoders = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
+    if not encoders:
         return {}
     data = load_dataset(demos_of(root, task, scale))
     models = {}
-    for method in methods:
-        encoder, _ = fitted(root, f"{task}-{method}", data, FitConfig(method=method, step=25, epochs=scale.fit_epochs))
-        goals = make_goals(encoder, data)
+    for name, method, with_play in encoders:
+        fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
+        config = FitConfig(method=method, step=25, epochs=scale.fit_epochs)
+        encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)
+        goals = make_goals(encoder, data)  # the demos' successes and starts, as `tdrp goals demos.mcap`
         preset = task if task in TABLE_2 else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
-        models[method] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
+        models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
     return models
 
 
@@ -183,7 +212,7 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
 
 
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
-    return models.get(ENCODER_OF.get(arm.reward, ""))
+    return models.get(ENCODER_OF[arm.reward][0]) if arm.reward in ENCODER_OF else None
 
 
 def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> None:
@@ -407,7 +436,8 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "lambda * d(s_0) = 0.5; SAC preset `robosuite` (robosuite's benchmark: batch 128, 1 gradient step per env "
         "step, 256-256), PPO preset `paper` (Table 3, 8 envs); horizon 500; success over the last 100 training "
         f"episodes; evaluation: {scale.eval_episodes} deterministic episodes of the best and of the final policy; "
-        "each seed's figure in brackets.",
+        f"each seed's figure in brackets. Play: {scale.play_episodes} random-action episodes from the first demos' "
+        "own starts (the demos' seed, so the same object placements and joints).",
         "",
     ]
     for task in tasks:
