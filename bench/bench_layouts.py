@@ -17,7 +17,9 @@ method, never changed to get a better figure):
   grid of landscapes with the final positions of the evaluated policies drawn on them.
 
 Everything is cached (bench.lib.cache): an interrupted run resumes, `--parts report` rewrites the
-report alone. `--smoke` runs it tiny (checks the code paths, not the method).
+report alone. The figures themselves are kept beside the report (`rows_store`), committed with it,
+so a machine with an empty cache rewrites the same report and trains only what they lack.
+`--smoke` runs it tiny (checks the code paths, not the method).
 """
 
 from __future__ import annotations
@@ -687,6 +689,15 @@ def goal_draw_figure(root: Path, scale: Scale, path: Path) -> bool:
     return True
 
 
+def rows_store(results: Path, scale: Scale, root: Path) -> Path:
+    """Where this scale's figures are kept: beside the report, in the project, not in the cache.
+    The rows are small (a layout's figures, a run's success and endings) and are what the report is
+    made of, so they are committed with it: a fresh machine, whose cache is empty, rewrites the
+    report from them and runs only what they lack; the cache keeps what is large (data, encoders,
+    policies)."""
+    return results.parent / "results" / f"layouts-rows-{digest(scale.store_key(), root)}.json"
+
+
 def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> dict:
     """`rows` with its newest row of `kind` merged into the store as it is on disk now (another
     process may be filling other arms of the same store), written under a temporary name; rows
@@ -696,6 +707,7 @@ def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> di
     on_disk[kind] = [r for r in on_disk[kind] if key(r) not in replace or r in rows[kind]]
     known = {key(r) for r in on_disk[kind]}
     on_disk[kind] += [r for r in rows[kind] if key(r) not in known]
+    store.parent.mkdir(parents=True, exist_ok=True)
     tmp = store.with_name(store.name + ".tmp")
     tmp.write_text(json.dumps(on_disk, indent=1))
     tmp.replace(store)
@@ -719,7 +731,7 @@ def main() -> None:
     parts = set(args.parts.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
     command = ("python -m bench.bench_layouts " + shlex.join(sys.argv[1:])).strip()
-    store = args.out / f"rows-{digest(scale.store_key(), args.out)}.json"  # the figures of this scale's runs
+    store = rows_store(args.results, scale, args.out)
     rows = json.loads(store.read_text()) if store.exists() else {"distance": [], "shaping": []}
     if "distance" in parts:
         # a row from before a figure was added is made again (from the cached encoders: seconds)

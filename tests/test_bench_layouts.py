@@ -5,6 +5,7 @@ a second run reuses everything."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -32,3 +33,8 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")
     assert again.returncode == 0 and "layout 9001" not in again.stdout  # nothing trained again
+    # the figures live beside the report, not in the cache: a fresh machine's report has every row
+    shutil.rmtree(tmp_path / "cache")
+    fresh = _bench(tmp_path, "--parts", "report")
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    assert [line for line in (tmp_path / "LAYOUTS.md").read_text().splitlines() if line.startswith("| 900")] == rows
