@@ -253,29 +253,69 @@ def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
 
 @dataclass(frozen=True)
 class _Started:
-    """A run `runs_part` makes of an arm and seed, as far as it got: its curve, and its summary
-    once it has finished (None while it is under way, interrupted to be resumed)."""
+    """A run `runs_part` makes of an arm and seed, as far as it got: its curve, its summary once it
+    has finished (None while it is under way, interrupted to be resumed), and then its evaluation;
+    `recorded` when it comes from the run record (the cache has lost it)."""
 
-    run: RunDir
+    name: str
     curve: dict
     summary: dict | None
+    evaluation: dict | None
+    recorded: bool = False
 
     @property
     def reached(self) -> float:
         """The env steps it has reached; infinite once finished (it reached all it will)."""
         return float("inf") if self.summary is not None else float(self.curve["timesteps"][-1])
 
+    def to_record(self) -> dict:
+        curve = {k: [float(v) for v in values] for k, values in self.curve.items()}
+        return {"curve": curve, "summary": self.summary, "evaluation": self.evaluation}
 
-def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict) -> _Started | None:
-    """The run of this arm and seed if it has begun (it has a curve), or None; nothing is trained."""
+    @classmethod
+    def from_record(cls, name: str, entry: dict) -> _Started:
+        curve = {k: np.asarray(v, dtype=float) for k, v in entry["curve"].items()}
+        return cls(name, curve, entry["summary"], entry["evaluation"], recorded=True)
+
+
+def run_record_path(results: Path) -> Path:
+    """Where the figures of every run the report has seen are kept: beside the report, in the
+    project, committed with it. A run's cache entry (policies, replay buffer: gigabytes) is lost with
+    its machine; its curve, summary and evaluation (kilobytes) are what the report is made of."""
+    return results.parent / "results" / "robosuite-runs.json"
+
+
+def read_run_record(results: Path) -> dict:
+    path = run_record_path(results)
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def write_run_record(results: Path, record: dict) -> None:
+    path = run_record_path(results)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=None, sort_keys=True) + "\n")
+    tmp.replace(path)
+
+
+def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict, record: dict) -> _Started | None:
+    """The run of this arm and seed if it has begun (it has a curve), or None; nothing is trained.
+    A run the cache lacks is taken from `record` (the same run name: the same config and reward);
+    a run the cache has goes into `record`, unless the record's reached further (a run restarted
+    after its cache was lost does not erase what the lost one measured)."""
     config = run_config(task, arm, seed, scale, root)
     run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **config)
+    name = run.path.name
     summary = json.loads(run.summary.read_text()) if run.summary.is_file() else {"interrupted": True}
     finished = None if summary.get("interrupted", False) else summary
-    if finished is None and not run.curve.is_file():
-        return None
-    curve = run.read_curve()
-    return _Started(run, curve, finished) if finished is not None or len(curve["timesteps"]) else None
+    curve = run.read_curve() if run.curve.is_file() else None
+    if finished is None and (curve is None or not len(curve["timesteps"])):
+        return _Started.from_record(name, record[name]) if name in record else None
+    evaluation = evaluations(root, task, run, scale) if finished is not None else None
+    started = _Started(name, curve, finished, evaluation)
+    if name not in record or _Started.from_record(name, record[name]).reached <= started.reached:
+        record[name] = started.to_record()
+    return started
 
 
 def _prefix(task: str, arm: Arm, seed: int) -> str:
@@ -301,14 +341,17 @@ def _rates(values: list[float]) -> str:
     return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})" if values else "-"
 
 
-def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[list[str], list[tuple[str, list]]]:
-    """The report's table rows of one task, and the curves of each arm for its figure."""
+def task_rows(
+    root: Path, task: str, arms: list[Arm], scale: Scale, record: dict
+) -> tuple[list[str], list[tuple[str, list]]]:
+    """The report's table rows of one task, and the curves of each arm for its figure (`_started`
+    reads and fills the run record)."""
     models = reward_models(root, task, scale, arms)
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
     for arm in (a for a in arms if scale.seeds_of(task, a)):
-        runs = [_started(root, task, arm, s, scale, models) for s in range(scale.seeds_of(task, arm))]
+        runs = [_started(root, task, arm, s, scale, models, record) for s in range(scale.seeds_of(task, arm))]
         runs = [r for r in runs if r is not None]
         if not runs:
             lines.append(f"| {arm.label} | " + " | ".join("not run yet" for _ in range(len(marks) + 5)) + " |")
@@ -316,7 +359,7 @@ def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[lis
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
         data, reached = [r.curve for r in runs], [r.reached for r in runs]
         summaries = [r.summary for r in runs if r.summary is not None]
-        evals = [evaluations(root, task, r.run, scale) for r in runs if r.summary is not None]
+        evals = [r.evaluation for r in runs if r.summary is not None]
         speed = [s["timesteps"] / max(s["seconds"], 1e-9) for s in summaries]
         sac = scale.sac
         updates = [  # SAC's gradient steps per second (PPO's updates are not per env step)
@@ -336,6 +379,8 @@ def task_rows(root: Path, task: str, arms: list[Arm], scale: Scale) -> tuple[lis
         under_way = [f"{at_ / 1000:.0f}k" for at_ in reached if at_ != float("inf")]
         count = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
         status = f"; under way, at {', '.join(under_way)}" if under_way else ""
+        lost = sum(r.recorded for r in runs)
+        status += f"; {lost} from the run record, {'its' if lost == 1 else 'their'} cache lost" if lost else ""
         lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
         curves.append((arm.label, data))
     head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), "first success", "to 50%", "eval best", "eval final"])
@@ -426,9 +471,9 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "# robosuite: the reward model against the sparse and the hand-written reward",
         "",
         f"Written by `{command}` on {stamp}, on {platform.machine()} with 2 cores and no GPU, from the runs "
-        "in the cache (a run still under way is marked, with the env steps it has reached). Versions: "
-        + ", ".join(f"{k} {v}" for k, v in versions().items())
-        + ".",
+        "in the cache (a run still under way is marked, with the env steps it has reached), and from the run "
+        f"record (`results/{run_record_path(out).name}`: the figures of every run reported, kept for a run "
+        "whose cache is lost). Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
         "",
         f"Protocol: {scale.demos} scripted-expert demonstrations per task (`collect --policy expert`) from perturbed "
         f"starts (`initialization_noise={scale.demo_noise}`: the robot's initial joints, in radians), the default "
@@ -440,8 +485,10 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "own starts (the demos' seed, so the same object placements and joints).",
         "",
     ]
+    record = read_run_record(out)
     for task in tasks:
-        table, curves = task_rows(root, task, arms, scale)
+        table, curves = task_rows(root, task, arms, scale, record)
+        write_run_record(out, record)
         png = out.parent / "results" / f"robosuite-{task.lower()}.png"
         png.parent.mkdir(parents=True, exist_ok=True)
         if curves:

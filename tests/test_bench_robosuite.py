@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -39,6 +40,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         (stall,) = [line for line in text.splitlines() if line.startswith(head)]
         assert "of 3 succeed" in stall and "from the nearest demo state" in stall, stall
     assert (tmp_path / "results" / "robosuite-door-stall.png").read_bytes()[:4] == b"\x89PNG"
+    rows_before = dict(rows)
     started = time.perf_counter()
     again = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert again.returncode == 0, again.stderr[-3000:]
@@ -57,6 +59,17 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert report.returncode == 0, report.stderr[-3000:]
     (row,) = [line for line in results.read_text().splitlines() if line.startswith("| SAC, robosuite's dense")]
     assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
+
+    # the runs' cache lost (a new machine): the report keeps every run's figures from the run record,
+    # the dense run's as it finished, not as it was cut (the record keeps the furthest)
+    shutil.rmtree(tmp_path / "cache" / "robosuite" / "runs")
+    fresh = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    lines = results.read_text().splitlines()
+    after = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ") and "seed" in line}
+    for label, line in rows_before.items():
+        kept = after[label[:-1] + "; 1 from the run record, its cache lost)"]
+        assert kept.split("|")[2:] == line.split("|")[2:], (line, kept)
 
 
 def test_throughput_smoke_measures_every_column_and_checks_identity():
