@@ -47,10 +47,11 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.bench_robosuite_speed
 
 # The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
-# PPO over 3 seeds for raw reward and each reward model on maze:medium with and without 16
-# distractor dims, and skill chaining through a waypoint; writes bench/RESULTS.md and its PNGs.
-# Hours on 2 cores; runs are cached in ~/.cache/tdrp/bench/paper ($TDRP_BENCH_CACHE/paper if that is set), so an
-# interrupted run resumes.
+# PPO over 3 seeds for raw reward and each reward model on maze:medium and maze:detour, each with
+# and without 16 distractor dims, and skill chaining through a waypoint; writes bench/RESULTS.md and
+# its PNGs, and the figures behind them in bench/results/paper/ (committed: a fresh machine rewrites
+# the same report). Many hours on 2 cores (`--mazes medium` for one maze); runs are cached in
+# ~/.cache/tdrp/bench/paper ($TDRP_BENCH_CACHE/paper if that is set), so an interrupted run resumes.
 bench-paper: $(STAMP)
 	$(BIN)/python -m bench.bench_paper
 

@@ -38,7 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench.lib.cache import cache_root, collected, digest, fitted, trained  # noqa: E402
+from bench.lib.cache import cache_root, collected, digest, fitted, kept_beside, trained  # noqa: E402
 from bench.lib.curves import peak  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
@@ -690,12 +690,9 @@ def goal_draw_figure(root: Path, scale: Scale, path: Path) -> bool:
 
 
 def rows_store(results: Path, scale: Scale, root: Path) -> Path:
-    """Where this scale's figures are kept: beside the report, in the project, not in the cache.
-    The rows are small (a layout's figures, a run's success and endings) and are what the report is
-    made of, so they are committed with it: a fresh machine, whose cache is empty, rewrites the
-    report from them and runs only what they lack; the cache keeps what is large (data, encoders,
-    policies)."""
-    return results.parent / "results" / f"layouts-rows-{digest(scale.store_key(), root)}.json"
+    """This scale's figures (a layout's distance figures, a run's success and endings), kept beside
+    the report (bench.lib.cache.kept_beside): the bench runs only what they lack."""
+    return kept_beside(results, f"layouts-rows-{digest(scale.store_key(), root)}.json")
 
 
 def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> dict:

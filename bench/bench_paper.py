@@ -1,8 +1,8 @@
 """The paper's comparisons as one rerunnable benchmark (`make bench-paper`, or from the project root
 `python -m bench.bench_paper`), written to bench/RESULTS.md.
 
-On maze:medium and maze:medium?distractors=16 (random-start expert data: 200 training episodes,
-seed 0; 100 held-out episodes, seed 1000):
+On maze:medium and maze:detour, each also with 16 distractor dims (MAZES; random-start expert
+data: 200 training episodes, seed 0; 100 held-out episodes, seed 1000):
 
 1. distance quality of every encoder method (the paper's loss, its step ablation 10/30/50/80,
    qrl, vae, contrastive, identity, mlr, dreamer), held out, with the ground truth and descent figures;
@@ -15,8 +15,9 @@ seed 0; 100 held-out episodes, seed 1000):
    on the full task.
 
 Every part caches its datasets, encoders and runs under --out (default: the cache root's paper/,
-see bench.lib.cache), keyed by their configuration, so an interrupted run resumes; `--parts report`
-only rewrites RESULTS.md and its PNGs from what is there. `--smoke` runs everything tiny (the test).
+see bench.lib.cache), keyed by their configuration, so an interrupted run resumes; its figures go
+beside the report (`results/paper/`, committed with it), from which `--parts report` rewrites
+RESULTS.md and its PNGs, on a machine whose cache is empty too. `--smoke` runs everything tiny (the test).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench.lib.cache import cache_root, collected, curve_and_seconds, trained  # noqa: E402
+from bench.lib.cache import cache_root, collected, curve_and_seconds, kept_beside, trained  # noqa: E402
 from bench.lib.cache import fitted as cached_fit  # noqa: E402
 from bench.lib.curves import at, first_reach, on_grid, reach_cell  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
@@ -55,7 +56,14 @@ from tdrp_cli.rl.train import versions  # noqa: E402
 from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
-MAZES = {"medium": "maze:medium", "medium-d16": "maze:medium?distractors=16"}
+# the paper's maze and the detour (a wall between start and goal, where x-y distance lies most), each
+# with and without 16 distractor dims (the issue's four; `--mazes` picks some)
+MAZES = {
+    "medium": "maze:medium",
+    "medium-d16": "maze:medium?distractors=16",
+    "detour": "maze:detour",
+    "detour-d16": "maze:detour?distractors=16",
+}
 ABLATION = (10, 30, 50, 80)
 SHAPING_STEP = 25  # the paper's step for the maze's shorter episodes (mean 134 steps): see the README
 METHODS = tuple(OBJECTIVES)  # every `fit-encoder --method`, in the order the command lists them
@@ -335,8 +343,15 @@ def compute_hours(results: dict) -> float:
     return seconds / 3600
 
 
+def records_of(results_path: Path) -> Path:
+    """Each part's figures (`<part>-<maze>.json`) and the commands that made them, kept beside the
+    report (bench.lib.cache.kept_beside), so a machine with an empty cache rewrites the same report."""
+    return kept_beside(results_path, "paper")
+
+
 def write_report(out: Path, results_path: Path, figures: Path, command: str) -> None:
-    results = {p.stem: json.loads(p.read_text()) for p in sorted(out.glob("*.json"))}
+    records = records_of(results_path)
+    results = {p.stem: json.loads(p.read_text()) for p in sorted(records.glob("*.json"))}
     figures.mkdir(parents=True, exist_ok=True)
     lines = [
         "# The paper's comparisons, measured",
@@ -350,8 +365,8 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
         "",
     ]
-    if (out / "commands.txt").exists():
-        made = [f"`{line}`" for line in (out / "commands.txt").read_text().splitlines() if line.strip()]
+    if (records / "commands.txt").exists():
+        made = [f"`{line}`" for line in (records / "commands.txt").read_text().splitlines() if line.strip()]
         lines += ["The runs were made by " + "; ".join(made) + ".", ""]
     for tag in MAZES:
         if f"distance-{tag}" in results:
@@ -375,8 +390,9 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
                     + f" | {'' if fit is None else f'{fit:.0f}'} |"
                 )  # fmt: skip
             for kind in ("landscape", "ablation"):
-                if (out / f"{kind}-{tag}.png").exists():
+                if (out / f"{kind}-{tag}.png").exists():  # drawn by the distance part, in the cache
                     (figures / f"{kind}-{tag}.png").write_bytes((out / f"{kind}-{tag}.png").read_bytes())
+                if (figures / f"{kind}-{tag}.png").exists():  # or kept from an earlier report
                     lines += ["", f"![{kind} {tag}](results/{kind}-{tag}.png)"]
             lines.append("")
         if f"shaping-{tag}" in results:
@@ -446,15 +462,17 @@ def main() -> None:
     parts = set(args.parts.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
     command = "python -m bench.bench_paper " + shlex.join(sys.argv[1:])
+    records = records_of(args.results)
+    records.mkdir(parents=True, exist_ok=True)
     if parts - {"report"}:  # the report names the invocations that made its runs
-        with open(args.out / "commands.txt", "a") as stream:
+        with open(records / "commands.txt", "a") as stream:
             stream.write(command.strip() + "\n")
     for tag in args.mazes.split(","):
         for part, run in (("distance", distance_part), ("shaping", shaping_part)):
             if part in parts:
-                (args.out / f"{part}-{tag}.json").write_text(json.dumps(run(args.out, tag, scale), indent=1))
+                (records / f"{part}-{tag}.json").write_text(json.dumps(run(args.out, tag, scale), indent=1))
     if "chain" in parts:
-        (args.out / "chain.json").write_text(json.dumps(chain_part(args.out, scale), indent=1))
+        (records / "chain.json").write_text(json.dumps(chain_part(args.out, scale), indent=1))
     if "report" in parts:
         write_report(args.out, args.results, args.results.parent / "results", command.strip())
     print(args.results.read_text() if "report" in parts else "")

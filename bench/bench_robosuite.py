@@ -48,7 +48,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench.lib.cache import cache_root, collected, fitted, run_entry, trained  # noqa: E402
+from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entry, trained  # noqa: E402
 from bench.lib.curves import at, on_grid  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
@@ -279,10 +279,9 @@ class _Started:
 
 
 def run_record_path(results: Path) -> Path:
-    """Where the figures of every run the report has seen are kept: beside the report, in the
-    project, committed with it. A run's cache entry (policies, replay buffer: gigabytes) is lost with
-    its machine; its curve, summary and evaluation (kilobytes) are what the report is made of."""
-    return results.parent / "results" / "robosuite-runs.json"
+    """The curve, summary and evaluation of every run the report has seen, kept beside the report
+    (bench.lib.cache.kept_beside): a run's cache entry (policies, replay buffer) is gigabytes."""
+    return kept_beside(results, "robosuite-runs.json")
 
 
 def read_run_record(results: Path) -> dict:

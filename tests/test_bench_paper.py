@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -65,6 +66,17 @@ def test_smoke_run_writes_every_table_and_figure(tmp_path):
         assert (tmp_path / "results" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert re.search(r"torch 2\.13\.0", text) and "python -m bench.bench_paper --smoke" in text
     assert not (tmp_path / "cache").exists()  # --out holds everything the run made
+    # the figures are kept beside the report: with the cache gone, the report is the same
+    shutil.rmtree(tmp_path / "out")
+    again = subprocess.run(
+        [sys.executable, "-m", "bench.bench_paper", "--smoke", "--mazes", "medium", "--parts", "report",
+         "--out", str(tmp_path / "out"), "--results", str(results)],
+        cwd=ROOT, env={**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache")},
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr[-2000:]
+    stamp = re.compile(r"Written by .*? on [0-9-]+ [0-9:]+ UTC")
+    assert stamp.sub("", results.read_text()) == stamp.sub("", text)
 
 
 def test_cached_runs_are_named_by_their_configuration(tmp_path, monkeypatch):

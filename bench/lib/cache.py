@@ -56,6 +56,14 @@ def _recorded(value: object) -> object:
     return value.to_dict() if isinstance(value, LearnerPreset) else str(value)
 
 
+def kept_beside(report: Path, name: str) -> Path:
+    """Where a bench keeps the figures its report is made of (rows, curves, evaluations: kilobytes):
+    in the results folder beside the report, in the project and committed with it, not in the cache,
+    which is lost with its machine. A machine whose cache is empty rewrites the same report from
+    them; what is large (data, encoders, policies) stays in the cache."""
+    return report.parent / "results" / name
+
+
 def digest(record: object, root: Path) -> str:
     """A stable hash of a JSON-able record; paths under `root` or the project count relative to them."""
     text = json.dumps(record, sort_keys=True, default=_recorded)
