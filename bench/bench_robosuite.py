@@ -215,8 +215,9 @@ def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
     return models.get(ENCODER_OF[arm.reward][0]) if arm.reward in ENCODER_OF else None
 
 
-def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> None:
-    """Every run, seed-major (seed 0 of every arm first), the SAC arms of Door before anything."""
+def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, results: Path) -> None:
+    """Every run, seed-major (seed 0 of every arm first), the SAC arms of Door before anything; each
+    finished run goes into the run record beside `results` at once (`_started`)."""
     for task in tasks:
         models = reward_models(root, task, scale, arms)
         most = max(scale.seeds_of(task, arm) for arm in arms)
@@ -234,7 +235,9 @@ def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale) -> No
                         f"{task} {arm.key} seed {seed}: {run.path.name} ({time.perf_counter() - started:.0f} s)",
                         flush=True,
                     )
-                    evaluations(root, task, run, scale)
+                    record = read_run_record(results)
+                    _started(root, task, arm, seed, scale, models, record)  # evaluates it, and records it
+                    write_run_record(results, record)
 
 
 def evaluations(root: Path, task: str, run: RunDir, scale: Scale) -> dict:
@@ -531,7 +534,7 @@ def main() -> None:
     command = "python -m bench.bench_robosuite " + shlex.join(sys.argv[1:])
     parts = set(args.parts.split(","))
     if "runs" in parts:
-        runs_part(args.out, tasks, arms, scale)
+        runs_part(args.out, tasks, arms, scale, args.results)
     if "report" in parts:
         report(args.out, tasks, [known[a.key] for a in ARMS], scale, args.results, command.strip())
 
