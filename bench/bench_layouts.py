@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 from bench.lib.cache import cache_root, collected, digest, fitted, kept_beside, trained  # noqa: E402
 from bench.lib.curves import peak  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
+from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.encoder.quality import spearman  # noqa: E402
@@ -705,9 +706,7 @@ def _saved(store: Path, rows: dict, kind: str, replace: set = frozenset()) -> di
     known = {key(r) for r in on_disk[kind]}
     on_disk[kind] += [r for r in rows[kind] if key(r) not in known]
     store.parent.mkdir(parents=True, exist_ok=True)
-    tmp = store.with_name(store.name + ".tmp")
-    tmp.write_text(json.dumps(on_disk, indent=1))
-    tmp.replace(store)
+    write_text_atomically(store, json.dumps(on_disk, indent=1))
     return on_disk
 
 

@@ -51,6 +51,7 @@ import numpy as np  # noqa: E402
 from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entry, trained  # noqa: E402
 from bench.lib.curves import at, on_grid  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
+from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
 from tdrp_cli.envs import parse_env_spec  # noqa: E402
@@ -295,9 +296,7 @@ def read_run_record(results: Path) -> dict:
 def write_run_record(results: Path, record: dict) -> None:
     path = run_record_path(results)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=None, sort_keys=True) + "\n")
-    tmp.replace(path)
+    write_text_atomically(path, json.dumps(record, sort_keys=True) + "\n")
 
 
 def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict, record: dict) -> _Started | None:
