@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from sklearn.cluster import KMeans
 
 from tdrp_cli.artifacts import FileFields, atomic_torch_save, read_torch_file
 from tdrp_cli.data.reader import Dataset
@@ -43,6 +42,9 @@ def fit_centres(embeddings: np.ndarray, clusters: int, seed: int = 0) -> np.ndar
         raise DatasetError("no goal states to cluster")
     if not np.isfinite(embeddings).all():  # a finite encoder of finite data gives none; say so if it does
         raise DatasetError("the encoder maps some goal states to NaN or inf (values beyond its float range?)")
+    # imported here: every command that reads a reward model imports this module, and most never cluster
+    from sklearn.cluster import KMeans
+
     distinct = len(np.unique(embeddings, axis=0))
     k = min(clusters, distinct)
     model = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(embeddings.astype(np.float64))

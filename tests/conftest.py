@@ -11,6 +11,11 @@ from pathlib import Path
 
 import pytest
 
+if "PYTEST_XDIST_WORKER" in os.environ:  # `make test`'s workers fill the cores already: one thread each,
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # or torch's spinning threads fight (a test 32 s -> 242 s)
+
+from forked import run_forked  # noqa: E402 - after the thread count, which the fork server inherits
+
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "datasets" / "maze-medium-expert.mcap"
 ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
@@ -43,6 +48,8 @@ def tdrp_command() -> list[str]:
 def run_tdrp(*args: str, env: dict | None = None, timeout: float = 300) -> Result:
     full_env = {**os.environ, "COLUMNS": "200", **(env or {})}
     full_env.pop("TDRP_DEBUG", None) if env is None or "TDRP_DEBUG" not in env else None
+    if os.environ.get("TDRP_TEST_SUBPROCESS") != "1":
+        return Result(*run_forked([*map(str, args)], full_env, timeout))
     proc = subprocess.run(
         [*tdrp_command(), *map(str, args)], capture_output=True, text=True, env=full_env, timeout=timeout
     )
@@ -78,4 +85,34 @@ def tiny_models(tiny_dataset, tmp_path_factory) -> Path:
     assert run_tdrp(*fit).code == 0
     assert run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "3").code == 0
     assert run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt").code == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def shaping_models(tmp_path_factory, tiny_dataset):
+    """enc.pt, goals.pt (4 centres) and reward.pt from the tiny dataset, made by the real commands with
+    --step 10: the reward model the train, resume, online and shape tests share."""
+    out = tmp_path_factory.mktemp("models")
+    assert (
+        run_tdrp(
+            "fit-encoder",
+            tiny_dataset,
+            "-o",
+            out / "enc.pt",
+            "--step",
+            "10",
+            "--epochs",
+            "2",
+            "--hidden",
+            "32",
+            "--dim",
+            "8",
+        ).code
+        == 0
+    )
+    result = run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "4", "--json")
+    assert result.code == 0, result.stderr
+    assert result.json()["centres"] == 4 and result.json()["states"] == 6
+    result = run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt", "--json")
+    assert result.code == 0, result.stderr
     return out

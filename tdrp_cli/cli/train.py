@@ -94,10 +94,8 @@ def _train(
     """PPO or SAC (stable-baselines3) with the shaped reward: in a VecEnv wrapper for PPO, on each
     sampled batch of the replay buffer for SAC."""
     from tdrp_cli.envs import parse_env_spec
-    from tdrp_cli.rl.callbacks import TrainProgress
-    from tdrp_cli.rl.config import resume_config
+    from tdrp_cli.rl.config import TrainConfig, resume_config
     from tdrp_cli.rl.presets import preset_for
-    from tdrp_cli.rl.train import TrainConfig, train
 
     online_options = {
         k: v
@@ -149,13 +147,16 @@ def _train(
         )
     bar, task, on_start = deferred_progress("train", config.timesteps, success="", returns="")
 
-    def on_progress(p: TrainProgress) -> None:
+    def on_progress(p) -> None:  # a tdrp_cli.rl.callbacks.TrainProgress
         bar.update(
             task,
             completed=p.timesteps,
             success=f"success {p.success_rate:.0%}",
             returns=f"return raw {p.raw_return:.2f} shaped {p.shaped_return:.2f}",
         )
+
+    # torch and stable-baselines3 load only now, once the options are checked: a bad one fails in a second
+    from tdrp_cli.rl.train import train
 
     try:
         with drop_hint():

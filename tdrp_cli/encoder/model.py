@@ -8,7 +8,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from scipy.special import expit
 from torch import nn
 
 
@@ -20,9 +19,15 @@ class Activation(NamedTuple):
     numpy: Callable[[np.ndarray], np.ndarray]
 
 
+def _numpy_silu(h: np.ndarray) -> np.ndarray:
+    from scipy.special import expit  # here: scipy's import costs every command's start-up, most never need it
+
+    return h * expit(h)
+
+
 ACTIVATIONS = {
     "relu": Activation(nn.ReLU, lambda h: np.maximum(h, 0.0)),
-    "silu": Activation(nn.SiLU, lambda h: h * expit(h)),
+    "silu": Activation(nn.SiLU, _numpy_silu),
     "elu": Activation(nn.ELU, lambda h: np.where(h > 0, h, np.expm1(np.minimum(h, 0.0)))),
     "tanh": Activation(nn.Tanh, np.tanh),
 }

@@ -1,0 +1,175 @@
+"""goals and shape: the goal set, the reward model file and its inference, as real commands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import ENV, run_tdrp
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.envs import make_env
+from tdrp_cli.errors import OptionError
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.wrapper import ShapedReward
+
+
+def test_goals_from_initial_and_more_clusters_than_states(shaping_models, tiny_dataset, tmp_path):
+    result = run_tdrp(
+        "goals",
+        shaping_models / "enc.pt",
+        tiny_dataset,
+        "-o",
+        tmp_path / "g.pt",
+        "--from",
+        "initial",
+        "--clusters",
+        "50",
+        "--json",
+    )
+    assert result.code == 0, result.stderr
+    assert result.json()["centres"] == 6 and result.json()["mode"] == "chain"  # one per distinct state
+
+
+def test_goals_need_a_successful_episode(shaping_models, tmp_path):
+    failures = tmp_path / "fail.mcap"
+    assert run_tdrp("collect", ENV, "--episodes", "2", "--max-steps", "5", "-o", failures).code == 0
+    result = run_tdrp("goals", shaping_models / "enc.pt", failures, "-o", tmp_path / "g.pt")
+    assert result.code == 2 and "no successful episode" in result.error_line()
+    assert not (tmp_path / "g.pt").exists()
+
+
+def test_reward_model_file_and_maze_preset(shaping_models, tiny_dataset):
+    payload = torch.load(shaping_models / "reward.pt", weights_only=True)
+    assert payload["format"] == "tdrp.reward" and payload["obs_dim"] == 10 and payload["form"] == "paper"
+    assert payload["env_spec"] == "maze:umaze?start=random&distractors=2" and payload["preset"] == "maze"
+    goals = torch.load(shaping_models / "goals.pt", weights_only=True)
+    assert payload["lambda"] == pytest.approx(0.5 / goals["start_distance"])  # lambda * d(s_0) = 0.5
+    model = RewardModel.load(shaping_models / "reward.pt")
+    data = load_dataset(tiny_dataset)
+    states = data.episode_states(0)
+    d = model.distance(states)
+    rewards = data.rewards[data.episode_slice(0)].astype(np.float64)
+    assert np.allclose(model.shape(rewards, d[:-1], d[1:]), rewards - model.lam * d[1:])
+
+
+def test_explain_and_potential_form_telescopes(shaping_models, tiny_dataset, tmp_path):
+    result = run_tdrp(
+        "shape",
+        shaping_models / "enc.pt",
+        shaping_models / "goals.pt",
+        "-o",
+        tmp_path / "p.pt",
+        "--form",
+        "potential",
+        "--gamma",
+        "1",
+        "--lambda",
+        "0.3",
+    )
+    assert result.code == 0, result.stderr
+    rows = run_tdrp("shape", "--explain", tmp_path / "p.pt", tiny_dataset, "--json").json()["episodes"]
+    assert len(rows) == 5
+    for row in rows:  # with gamma 1 the shaping sums to lambda * (d(s_0) - d(s_T))
+        expected = row["raw_return"] + 0.3 * (row["start_distance"] - row["final_distance"])
+        assert row["shaped_return"] == pytest.approx(expected, rel=1e-5)
+    text = run_tdrp("shape", "--explain", shaping_models / "reward.pt", tiny_dataset)
+    assert text.code == 0 and "raw return" in text.stdout and len(text.stdout.splitlines()) == 6
+
+
+@pytest.mark.parametrize(
+    "args,problem",
+    [
+        (["--lambda", "0.1", "--preset", "Door"], "not both"),
+        (["--preset", "Nope"], "unknown preset"),
+        (["--form", "cubic"], "--form"),
+        (["--lambda", "-1"], "--lambda must be >= 0"),
+    ],
+)
+def test_bad_shape_options(shaping_models, tmp_path, args, problem):
+    result = run_tdrp("shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "-o", tmp_path / "r.pt", *args)
+    assert result.code == 2 and problem in result.error_line()
+    assert not (tmp_path / "r.pt").exists()
+
+
+def test_shape_refuses_goals_of_another_encoder(shaping_models, tiny_dataset, tmp_path):
+    assert (
+        run_tdrp(
+            "fit-encoder",
+            tiny_dataset,
+            "-o",
+            tmp_path / "other.pt",
+            "--step",
+            "10",
+            "--epochs",
+            "1",
+            "--hidden",
+            "32",
+            "--dim",
+            "8",
+            "--seed",
+            "9",
+        ).code
+        == 0
+    )
+    result = run_tdrp("shape", tmp_path / "other.pt", shaping_models / "goals.pt", "-o", tmp_path / "r.pt")
+    assert result.code == 2 and "another encoder" in result.error_line()
+
+
+def test_preset_door_is_the_papers(shaping_models, tmp_path):
+    result = run_tdrp(
+        "shape",
+        shaping_models / "enc.pt",
+        shaping_models / "goals.pt",
+        "-o",
+        tmp_path / "r.pt",
+        "--preset",
+        "Door",
+        "--json",
+    )
+    assert result.code == 0 and result.json()["lambda"] == 0.05
+
+
+def test_wrapper_batches_and_uses_the_terminal_state(shaping_models):
+    model = RewardModel.load(shaping_models / "reward.pt")
+    venv = DummyVecEnv([lambda: make_env(f"{ENV}&max_steps=7") for _ in range(3)])
+    venv.seed(0)
+    env = ShapedReward(venv, model)
+    obs = env.reset()
+    before = model.distance(obs)
+    seen_done = False
+    for _ in range(8):
+        actions = np.stack([venv.action_space.sample() for _ in range(3)])
+        new_obs, shaped, dones, infos = env.step(actions)
+        reached = np.stack(
+            [info["terminal_observation"] if done else o for o, done, info in zip(new_obs, dones, infos, strict=True)]
+        )
+        after = model.distance(reached)
+        assert np.allclose(shaped, [i["raw_reward"] for i in infos] - model.lam * after, atol=1e-5)
+        assert np.allclose(shaped, [i["shaped_reward"] for i in infos], atol=1e-5)
+        if dones.any():
+            seen_done = True
+            assert all("tdrp_episode" in infos[i] for i in np.flatnonzero(dones))
+        before = np.where(dones, model.distance(new_obs), after)
+    assert seen_done and before.shape == (3,)
+    with pytest.raises(OptionError, match="10-d observations"):
+        ShapedReward(DummyVecEnv([lambda: make_env("maze:umaze")]), model)
+
+
+@pytest.mark.parametrize("activation", ["relu", "silu", "elu", "tanh", "identity"])
+def test_numpy_inference_equals_the_torch_encoder(activation):
+    from tdrp_cli.encoder.model import Encoder, EncoderConfig
+
+    torch.manual_seed(0)
+    kind = "identity" if activation == "identity" else "mlp"
+    encoder = Encoder(
+        EncoderConfig(6, dim=5, hidden=(16, 8), activation="relu" if kind == "identity" else activation, kind=kind)
+    )
+    encoder.set_normaliser(np.linspace(-1, 1, 6), np.linspace(0.5, 2, 6))
+    centres = torch.randn(4, encoder.config.out_dim)
+    model = RewardModel(encoder, centres, 0.1)
+    obs = np.random.default_rng(0).standard_normal((50, 6)).astype(np.float32) * 3
+    with torch.no_grad():
+        expected = torch.cdist(encoder(torch.from_numpy(obs)), centres).min(dim=1).values.numpy()
+    assert np.allclose(model.distance(obs), expected, rtol=1e-4, atol=1e-4)
