@@ -14,7 +14,7 @@ import pytest
 if "PYTEST_XDIST_WORKER" in os.environ:  # `make test`'s workers fill the cores already: one thread each,
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # or torch's spinning threads fight (a test 32 s -> 242 s)
 
-from forked import run_forked  # noqa: E402 - after the thread count, which the fork server inherits
+from forked import MODULE, run_forked  # noqa: E402 - after the thread count, which the fork server inherits
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "datasets" / "maze-medium-expert.mcap"
@@ -42,17 +42,16 @@ class Result:
 
 
 def tdrp_command() -> list[str]:
-    return [sys.executable, "-m", "tdrp_cli"]
+    return [sys.executable, "-m", MODULE]
 
 
 def run_tdrp(*args: str, env: dict | None = None, timeout: float = 300) -> Result:
     full_env = {**os.environ, "COLUMNS": "200", **(env or {})}
     full_env.pop("TDRP_DEBUG", None) if env is None or "TDRP_DEBUG" not in env else None
+    args = [*map(str, args)]
     if os.environ.get("TDRP_TEST_SUBPROCESS") != "1":
-        return Result(*run_forked([*map(str, args)], full_env, timeout))
-    proc = subprocess.run(
-        [*tdrp_command(), *map(str, args)], capture_output=True, text=True, env=full_env, timeout=timeout
-    )
+        return Result(*run_forked(args, full_env, timeout))
+    proc = subprocess.run([*tdrp_command(), *args], capture_output=True, text=True, env=full_env, timeout=timeout)
     return Result(proc.returncode, proc.stdout, proc.stderr)
 
 
@@ -76,43 +75,32 @@ def tiny_dataset(tmp_path_factory) -> Path:
     return out
 
 
+def _reward_models(out: Path, dataset: Path, clusters: int, *fit_options: str) -> dict:
+    """enc.pt, goals.pt and reward.pt in `out`, by the real commands; the `goals --json` summary."""
+    fit = ["fit-encoder", dataset, "-o", out / "enc.pt", "--epochs", "2", "--hidden", "32", "--dim", "8"]
+    result = run_tdrp(*fit, *fit_options)
+    assert result.code == 0, result.stderr
+    goals = run_tdrp("goals", out / "enc.pt", dataset, "-o", out / "goals.pt", "--clusters", str(clusters), "--json")
+    assert goals.code == 0, goals.stderr
+    result = run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt")
+    assert result.code == 0, result.stderr
+    return goals.json()
+
+
 @pytest.fixture(scope="session")
 def tiny_models(tiny_dataset, tmp_path_factory) -> Path:
-    """A small encoder, its goal set and reward model from `tiny_dataset`, made by the real
-    commands: enc.pt, goals.pt and reward.pt in the returned directory."""
+    """A small encoder, its goal set (3 centres) and reward model from `tiny_dataset`:
+    enc.pt, goals.pt and reward.pt in the returned directory."""
     out = tmp_path_factory.mktemp("models")
-    fit = ["fit-encoder", tiny_dataset, "-o", out / "enc.pt", "--epochs", "2", "--hidden", "32", "--dim", "8"]
-    assert run_tdrp(*fit).code == 0
-    assert run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "3").code == 0
-    assert run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt").code == 0
+    _reward_models(out, tiny_dataset, 3)
     return out
 
 
 @pytest.fixture(scope="session")
 def shaping_models(tmp_path_factory, tiny_dataset):
-    """enc.pt, goals.pt (4 centres) and reward.pt from the tiny dataset, made by the real commands with
-    --step 10: the reward model the train, resume, online and shape tests share."""
+    """As tiny_models, with 4 centres and --step 10: the reward model the train, resume, online and
+    shape tests share."""
     out = tmp_path_factory.mktemp("models")
-    assert (
-        run_tdrp(
-            "fit-encoder",
-            tiny_dataset,
-            "-o",
-            out / "enc.pt",
-            "--step",
-            "10",
-            "--epochs",
-            "2",
-            "--hidden",
-            "32",
-            "--dim",
-            "8",
-        ).code
-        == 0
-    )
-    result = run_tdrp("goals", out / "enc.pt", tiny_dataset, "-o", out / "goals.pt", "--clusters", "4", "--json")
-    assert result.code == 0, result.stderr
-    assert result.json()["centres"] == 4 and result.json()["states"] == 6
-    result = run_tdrp("shape", out / "enc.pt", out / "goals.pt", "-o", out / "reward.pt", "--json")
-    assert result.code == 0, result.stderr
+    goals = _reward_models(out, tiny_dataset, 4, "--step", "10")
+    assert goals["centres"] == 4 and goals["states"] == 6
     return out

@@ -15,11 +15,12 @@ import os
 import subprocess
 import sys
 import tempfile
+from functools import cache
 from pathlib import Path
 
 PRELOAD = ["torch", "stable_baselines3", "sklearn.cluster", "scipy.special", "scipy.sparse.csgraph", "gymnasium"]
 PRELOAD += ["mujoco", "typer", "rich.progress", "mcap.reader", "pydantic"]
-_context: list = []  # the forkserver's, once started
+MODULE = "tdrp_cli"  # what `python -m` runs, forked or not
 
 
 def _command_in_child(args: list[str], env: dict, cwd: str, out: str, err: str) -> None:
@@ -37,7 +38,7 @@ def _command_in_child(args: list[str], env: dict, cwd: str, out: str, err: str) 
         os.close(opened)
     sys.argv = ["tdrp", *args]
     try:
-        runpy.run_module("tdrp_cli", run_name="__main__", alter_sys=True)
+        runpy.run_module(MODULE, run_name="__main__", alter_sys=True)
         code = 0
     except SystemExit as stop:
         if stop.code is None or isinstance(stop.code, int):
@@ -54,17 +55,21 @@ def _command_in_child(args: list[str], env: dict, cwd: str, out: str, err: str) 
     os._exit(code)
 
 
-def run_forked(args: list[str], env: dict, timeout: float) -> tuple[int, str, str]:
-    """(exit code, stdout, stderr) of `tdrp ARGS`; subprocess.TimeoutExpired past `timeout`."""
+@cache
+def _forkserver():
+    """The multiprocessing context whose server preloads PRELOAD (started at its first Process)."""
     import multiprocessing
 
-    if not _context:
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload([*PRELOAD, __name__])
-        _context.append(context)
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([*PRELOAD, __name__])
+    return context
+
+
+def run_forked(args: list[str], env: dict, timeout: float) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of `tdrp ARGS`; subprocess.TimeoutExpired past `timeout`."""
     with tempfile.TemporaryDirectory() as tmp:
         out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
-        child = _context[0].Process(target=_command_in_child, args=(args, env, os.getcwd(), str(out), str(err)))
+        child = _forkserver().Process(target=_command_in_child, args=(args, env, os.getcwd(), str(out), str(err)))
         child.start()
         child.join(timeout)
         if child.exitcode is None:
