@@ -11,7 +11,9 @@ method, never changed to get a better figure):
 - shaping: PPO (maze preset, fixed start, sparse reward) with the raw reward, the default reward
   model (qrl, `shape`'s maze preset) and the true shortest-path distance (the ceiling), one seed per
   layout (`--seeds` for more), success over the last 100 training episodes at the end, the best
-  100-episode success (what `train` keeps as best.zip), and best.zip evaluated deterministically;
+  100-episode success (what `train` keeps as best.zip), and best.zip evaluated deterministically
+  and sampled as training samples (`evaluate --stochastic`: the mean action of a policy whose
+  training episodes succeed may press into a wall that training's noise gets it off);
 - the distribution over layouts (median, worst, layouts solved), the rank correlation between each
   distance figure and the PPO outcome of the qrl arm (does the figure predict failure?), and a
   grid of landscapes with the final positions of the evaluated policies drawn on them.
@@ -308,16 +310,23 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     return reward_model(encoder, data, "potential" if arm == PLAY_IG_POTENTIAL else "paper", env)
 
 
-def endings(env: str, policy: Path, episodes: int) -> list[dict]:
-    """Deterministic episodes of a policy: success and final x-y of each (where a failure stalls)."""
+def endings(env: str, policy: Path, episodes: int, stochastic: bool = False) -> list[dict]:
+    """Deterministic (or sampled) episodes of a policy: success and final x-y of each (where a
+    failure stalls)."""
     made = make_env(env)
-    actor = TrainedPolicy(policy, made)
+    actor = TrainedPolicy(policy, made, stochastic)
     out = []
     for i in range(episodes):
         record = rollout(made, actor, i, episode_seed(10_000, i))
         out.append({"success": bool(record.success.any()), "xy": [float(v) for v in record.final_obs[:2]]})
     made.close()
     return out
+
+
+# best.zip's evaluations (cache file bench-<key>.json in the run): deterministic, and sampled
+EVALUATIONS = {"endings": False, "sampled": True}
+# a shaping row's success figures: at the end, the best during the run, best.zip deterministic, sampled
+FIGURES = ("final", "best", "evaluated", "sampled")
 
 
 def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) -> dict:
@@ -334,13 +343,16 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         seed=ppo_seed,
         checkpoint_every=scale.steps,
     )
-    cached = run.path / "bench-endings.json"
-    if not cached.exists():
-        policy = run.best_policy if run.best_policy.exists() else run.policy
-        # a run whose policy went NaN before any best.zip has no policy to evaluate: no success
-        ends = endings(env, policy, scale.evaluations) if policy.exists() else []
-        cached.write_text(json.dumps(ends) + "\n")
-    ends = json.loads(cached.read_text())
+    policy = run.best_policy if run.best_policy.exists() else run.policy
+    evaluated = {}
+    for key, stochastic in EVALUATIONS.items():
+        cached = run.path / f"bench-{key}.json"
+        if not cached.exists():
+            # a run whose policy went NaN before any best.zip has no policy to evaluate: no success
+            ends = endings(env, policy, scale.evaluations, stochastic) if policy.exists() else []
+            cached.write_text(json.dumps(ends) + "\n")
+        evaluated[key] = json.loads(cached.read_text())
+    ends = evaluated["endings"]
     curve = run.read_curve()
     best, _ = peak(curve)
     return {
@@ -350,6 +362,7 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         "final": float(curve["success_rate"][-1]) if len(curve["success_rate"]) else 0.0,
         "best": best,
         "evaluated": float(np.mean([e["success"] for e in ends])) if ends else 0.0,
+        "sampled": float(np.mean([e["success"] for e in evaluated["sampled"]])) if evaluated["sampled"] else 0.0,
         "diverged_at": json.loads(run.summary.read_text()).get("diverged_at"),
         "endings": ends,
         "run": run.path.name,
@@ -384,7 +397,10 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         f"episodes per layout (the shipped datasets' protocol has 200), {scale.held_out} held out. PPO: maze "
         "preset, fixed start, "
         f"sparse reward, {scale.steps:,} env steps; success over the last 100 training episodes at the end, the best "
-        f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes.",
+        f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes "
+        f'and on {scale.evaluations} sampled as training samples (`evaluate --stochastic`; "sampled"): a policy '
+        "whose mean action presses into a wall can still succeed in training, where gSDE's noise, redrawn at "
+        "each rollout, moves it off.",
         "",
         "Climb from the start (`eval-encoder`'s start climb): over the points reached from the start without the "
         "distance to the goal set rising above its start value, the deepest false minimum: how high, in units of "
@@ -401,7 +417,7 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "| layout | path / line | qrl Spearman | qrl descent | qrl climb from the start | "
         + "".join(f"{PLAY_LABELS[p]}: descent / climb | " for p in PLAY_ENCODERS)
         + "tdrp descent | x-y descent | "
-        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval" for a in arms)
+        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval / sampled" for a in arms)
         + " |",
         "|---" * (7 + len(PLAY_ENCODERS) + len(arms)) + "|",
     ]
@@ -411,7 +427,7 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
             runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
             nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
             cells.append(
-                " / ".join(_pct([r[k] for r in runs]) for k in ("final", "best", "evaluated"))
+                " / ".join(_pct([r[k] for r in runs]) if k in runs[0] else "-" for k in FIGURES)
                 + (f" ({', '.join(nan)})" if nan else "")
                 if runs
                 else "not run"
@@ -469,7 +485,7 @@ def _per_layout(distances: list, shaping: list, arm: str, key: str) -> np.ndarra
     """An arm's `key` figure (evaluated, final) per layout, the mean over seeds; NaN where not run."""
     return np.array(
         [
-            np.mean([r[key] for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
+            np.mean([r.get(key, np.nan) for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
             for d in distances
         ]
     )
@@ -480,9 +496,15 @@ def _seed_spread(shaping: list, key: str) -> float:
     3 seeds or more (NaN if none): how far apart seeds alone put a figure."""
     groups: dict[tuple, list[float]] = {}
     for r in shaping:
-        groups.setdefault((r["layout"], r["arm"]), []).append(r[key])
+        if key in r:
+            groups.setdefault((r["layout"], r["arm"]), []).append(r[key])
     spreads = [max(v) - min(v) for v in groups.values() if len(v) >= 3]
     return max(spreads) if spreads else float("nan")
+
+
+# the success figures that measure the policy training measured: the last 100 training episodes,
+# and best.zip sampled as training samples
+SUCCESS_FIGURES = (("final", "last-100-episode"), ("sampled", "best.zip sampled"))
 
 
 def _outcomes(distances: list, shaping: list) -> list[str]:
@@ -492,22 +514,24 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
     outcome = {}
     for arm in ARMS:
         outcome[arm] = _per_layout(distances, shaping, arm, "evaluated")
-        done = outcome[arm][~np.isnan(outcome[arm])]
-        if len(done):
-            text.append(
-                f"- {ARM_LABELS[arm]}, best.zip evaluated: median {np.median(done):.0%}, worst {done.min():.0%}, "
-                f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
-            )
-    spread = {key: _seed_spread(shaping, key) for key in ("final", "evaluated")}
+        for key, name in (("evaluated", "best.zip evaluated"), ("sampled", "best.zip sampled")):
+            values = _per_layout(distances, shaping, arm, key)
+            done = values[~np.isnan(values)]
+            if len(done):
+                text.append(
+                    f"- {ARM_LABELS[arm]}, {name}: median {np.median(done):.0%}, worst {done.min():.0%}, "
+                    f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
+                )
+    spread = {key: _seed_spread(shaping, key) for key in ("final", "evaluated", "sampled")}
     if any(np.isfinite(v) for v in spread.values()):
         text.append(
             "- seed-to-seed spread (the widest max - min of one arm on one layout over its seeds, where an "
             f"arm has 3 or more): last-100-episode {spread['final']:.0%}, best.zip evaluated "
-            f"{spread['evaluated']:.0%}; a difference inside it is not a result"
+            f"{spread['evaluated']:.0%}, sampled {spread['sampled']:.0%}; a difference inside it is not a result"
         )
     for family in FAMILIES:
         which = "PPO as the maze preset has it" if not family else "PPO" + FAMILY_LABELS[family]
-        for key, name in (("final", "last-100-episode"), ("evaluated", "best.zip evaluated")):
+        for key, name in (*SUCCESS_FIGURES, ("evaluated", "best.zip evaluated")):
             raw, qrl, true = (_per_layout(distances, shaping, r + family, key) for r in REWARDS)
             ok = ~np.isnan(qrl) & ~np.isnan(raw) & ~np.isnan(true)
             if not ok.any():
@@ -547,7 +571,7 @@ def _predictions(distances: list, shaping: list) -> list[str]:
             continue
         # an arm is judged by the figures of its own encoder (the online arm starts from qrl's)
         figures = play_predictors(reward_of(arm)) if reward_of(arm) in PLAY_ENCODERS else PREDICTORS
-        for name, key in (("best.zip evaluated", "evaluated"), ("last-100-episode", "final")):
+        for key, name in (("evaluated", "best.zip evaluated"), *SUCCESS_FIGURES):
             success = _per_layout(distances, shaping, arm, key)
             ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances])
             if ok.sum() < 2:
@@ -743,17 +767,24 @@ def main() -> None:
                 rows = _saved(store, rows, "distance", replace=set(stale))
                 print(json.dumps(rows["distance"][-1]), flush=True)
     if "shaping" in parts:
+        # a row from before a figure was added is made again (from the cached run: its evaluation only)
+        stale = {
+            (r["layout"], r["arm"], r["seed"])
+            for r in rows["shaping"]
+            if r["layout"] in chosen and r["arm"] in args.arms.split(",") and not set(FIGURES) <= set(r)
+        }
+        rows["shaping"] = [r for r in rows["shaping"] if (r["layout"], r["arm"], r["seed"]) not in stale]
         done = {(r["layout"], r["arm"], r["seed"]) for r in rows["shaping"]}
         for ppo_seed in (int(s) for s in args.seeds.split(",")):
             for seed in chosen:
                 for arm in args.arms.split(","):
                     if (seed, arm, ppo_seed) not in done:
                         rows["shaping"].append(shaping_row(args.out, seed, arm, ppo_seed, scale))
-                        rows = _saved(store, rows, "shaping")
+                        rows = _saved(store, rows, "shaping", replace=stale)
                         row = rows["shaping"][-1]
                         print(
                             f"layout {seed} {arm} seed {ppo_seed}: end {row['final']:.0%} best {row['best']:.0%} "
-                            f"eval {row['evaluated']:.0%}",
+                            f"eval {row['evaluated']:.0%} sampled {row['sampled']:.0%}",
                             flush=True,
                         )
     if "report" in parts:

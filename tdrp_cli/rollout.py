@@ -64,17 +64,24 @@ NOISE_STREAM = 7  # the noise's own stream of an episode's seed, apart from the 
 
 
 class TrainedPolicy:
-    """A stable-baselines3 zip (PPO or SAC), acting deterministically (its mean action).
+    """A stable-baselines3 zip (PPO or SAC), acting deterministically (its mean action), or with
+    `stochastic=True` sampling its actions as training did (`noise_period`), seeded per episode.
+
+    The two can disagree by far: a squashed maze policy whose training episodes succeeded 96% of
+    the time pressed into a wall with its mean action (0% deterministic) and got off it only
+    because training redraws gSDE's noise every rollout (100% so sampled; 10% with one draw per
+    episode), so `evaluate --stochastic` measures the policy training measured.
 
     A `--shaping bipars` policy observes (s, z_phi(s)): if its observations are one dim more than
     the env's, z_phi is loaded from the weight file that belongs to it (`bipars_weight_file`) and
     z_phi(s) appended to each observation before it acts (the env's own observation is what the
     rollout records)."""
 
-    def __init__(self, path: Path, env):
+    def __init__(self, path: Path, env, stochastic: bool = False):
         from tdrp_cli.policy_file import bipars_weight_file, load_policy, observation_shape
 
         self.name = str(path)
+        self.stochastic = stochastic
         self.weight = None
         env_shape = tuple(env.observation_space.shape)
         stored = observation_shape(path)
@@ -93,16 +100,47 @@ class TrainedPolicy:
             space = weighted_space(env.observation_space)
             env = SimpleNamespace(observation_space=space, action_space=env.action_space)
         self.model = load_policy(path, env)
+        self._redraw_every = noise_period(self.model)
+        self._rng_state = None  # the episode's own torch generator state (stochastic only)
+        self._steps = 0
 
     def reset(self, seed: int) -> None:
-        pass
+        if self.stochastic:
+            import torch
+
+            self._rng_state = torch.Generator().manual_seed(seed).get_state()
+            self._steps = 0
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.weight is not None:
             obs = np.asarray(obs, np.float32)
             obs = np.append(obs, self.weight(obs[None])[0]).astype(np.float32)
-        action, _ = self.model.predict(obs, deterministic=True)
+        if not self.stochastic:
+            return self.model.predict(obs, deterministic=True)[0]
+        import torch
+
+        # SB3 samples from torch's global generator: the episode's own state stands in for it, so
+        # an episode's actions depend on its seed alone and the caller's generator is untouched
+        with torch.random.fork_rng(devices=[]):
+            torch.set_rng_state(self._rng_state)
+            if self._redraw_every is not None and self._steps % self._redraw_every == 0:
+                self.model.policy.reset_noise()
+            action, _ = self.model.predict(obs, deterministic=False)
+            self._rng_state = torch.get_rng_state()
+        self._steps += 1
         return action
+
+
+def noise_period(model) -> int | None:
+    """Every how many steps a gSDE policy's exploration matrix is redrawn, as training redraws it:
+    every `sde_sample_freq` steps if set, else at each rollout's start (PPO: every `n_steps`; SAC:
+    every `train_freq`, which tdrp's presets and SB3's default set to one step). None without gSDE,
+    whose noise is drawn anew at every step."""
+    if not model.use_sde:
+        return None
+    if model.sde_sample_freq > 0:
+        return int(model.sde_sample_freq)
+    return int(getattr(model, "n_steps", 1))
 
 
 def make_policy(kind: str, env, action_noise: float = 0.0) -> Policy:

@@ -4,6 +4,7 @@ a second run reuses everything."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -27,12 +28,32 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     text = (tmp_path / "LAYOUTS.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| 900")]
     assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
-    assert all(row.count("%") == 24 for row in rows), rows  # end / best / eval of the eight default arms each
+    # end / best / eval / sampled of the eight default arms each
+    assert all(row.count("%") == 32 for row in rows), rows
     assert "qrl + play climb" in text
     assert "Rank correlation" in text and "solved (>= 50%)" in text
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")
     assert again.returncode == 0 and "layout 9001" not in again.stdout  # nothing trained again
+    # a store from before the sampled evaluation: its rows are made again from the runs, not retrained
+    (store,) = (tmp_path / "results").glob("layouts-rows-*.json")
+    original = store.read_text()
+    old = json.loads(original)
+    for row in old["shaping"]:
+        del row["sampled"]
+    store.write_text(json.dumps(old))
+    (policy,) = (tmp_path / "cache").glob("layouts/runs/layout9001-raw-clip-seed0-*/policy.zip")
+    trained_at = policy.stat().st_mtime_ns
+    proc = _bench(tmp_path, "--parts", "shaping", "--arms", "raw-clip", "--layouts", "9001")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    remade = json.loads(store.read_text())["shaping"]
+    assert len(remade) == len(old["shaping"])
+    assert [("sampled" in r) for r in remade] == [r["arm"] == "raw-clip" and r["layout"] == 9001 for r in remade]
+    assert policy.stat().st_mtime_ns == trained_at
+    assert [r for r in remade if "sampled" in r] == [
+        r for r in json.loads(original)["shaping"] if r["arm"] == "raw-clip" and r["layout"] == 9001
+    ]
+    store.write_text(original)
     # the figures live beside the report, not in the cache: a fresh machine's report has every row
     shutil.rmtree(tmp_path / "cache")
     fresh = _bench(tmp_path, "--parts", "report")

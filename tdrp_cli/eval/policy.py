@@ -1,5 +1,6 @@
-"""`tdrp evaluate`: a policy's success rate, mean raw return and mean length, acting deterministically;
-with a reward model, also where its episodes end in that model's distance (where a policy stalls)."""
+"""`tdrp evaluate`: a policy's success rate, mean raw return and mean length, acting deterministically
+(or sampling as training did, `stochastic`); with a reward model, also where its episodes end in
+that model's distance (where a policy stalls)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout
 @dataclass(frozen=True)
 class Evaluation:
     episodes: int
+    stochastic: bool
     success_rate: float
     mean_return: float
     mean_length: float
@@ -50,6 +52,7 @@ def evaluate_policy(
     on_episode: Callable[[bool], None] | None = None,
     on_start: Callable[[], None] | None = None,
     reward_model: Path | None = None,
+    stochastic: bool = False,
 ) -> Evaluation:
     """Roll out `episodes` episodes; episode i is seeded from (seed, i), as `collect` does.
 
@@ -61,7 +64,7 @@ def evaluate_policy(
     env = make_env(env_spec)
     if reward is not None:
         check_fits(reward, env.observation_space.shape[0], env_spec, reward_model)
-    policy = TrainedPolicy(policy_path, env)
+    policy = TrainedPolicy(policy_path, env, stochastic)
     if on_start is not None:
         on_start()
     records = []
@@ -72,6 +75,7 @@ def evaluate_policy(
     env.close()
     return Evaluation(
         episodes,
+        stochastic,
         float(np.mean([r.success.any() for r in records])),
         float(np.mean([r.episode_return for r in records])),
         float(np.mean([r.length for r in records])),
