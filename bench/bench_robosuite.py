@@ -53,7 +53,7 @@ from bench.lib.curves import at, on_grid  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
-from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig, matching_columns  # noqa: E402
 from tdrp_cli.envs import parse_env_spec  # noqa: E402
 from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
@@ -76,7 +76,7 @@ class Arm:
     key: str  # cache prefix and report id
     label: str
     algo: str  # ppo | sac
-    reward: str  # sparse | dense | a reward model (ENCODER_OF: model, model-tdrp, model-play)
+    reward: str  # sparse | dense | a reward model (ENCODER_OF: model, model-tdrp, model-play, model-object)
     seeds: int | None = None  # None: the task's seeds
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
 
@@ -89,6 +89,12 @@ ARMS = (
     # the same false minimum answered offline: random play from the demos' own starts shows qrl
     # where the arm goes when it leaves the demos, and that no path leads back (README)
     Arm("sac-model-play", "SAC, reward model (qrl on demos and random play)", "sac", "model-play", seeds=1),
+    # the same false minimum answered by what the distance sees: the parked policies hold the wrist
+    # joint at its limit (-2.90 rad; the nearest demo state's -1.34), a posture no demo takes, which
+    # qrl extrapolates to as progress; fitted on the task's object state alone (door, handle and
+    # their offsets from the gripper), it rates those parked states at 97-102% of their start's
+    # distance (qrl 48-53%, play 28-36%; README)
+    Arm("sac-model-object", "SAC, reward model (qrl on the object state)", "sac", "model-object", seeds=1),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
@@ -155,6 +161,8 @@ def demo_env(task: str, scale: Scale) -> str:
 
 
 DEMO_SEED = 0
+# every robot's own state in robosuite's flat observation (joints, gripper, end effector)
+ROBOT_STATE = "robot?_proprio-state*"
 
 
 def demos_of(root: Path, task: str, scale: Scale) -> Path:
@@ -167,11 +175,13 @@ def play_of(root: Path, task: str, scale: Scale) -> Path:
     return collected(root, f"{task}-play", demo_env(task, scale), "random", scale.play_episodes, seed=DEMO_SEED)
 
 
-# the encoder behind each reward-model arm: (cache name, method, fitted on random play too)
+# the encoder behind each reward-model arm: (cache name, method, fitted on random play too, the
+# columns it ignores: `fit-encoder --ignore-columns` entries)
 ENCODER_OF = {
-    "model": ("qrl", "qrl", False),
-    "model-tdrp": ("tdrp", "tdrp", False),
-    "model-play": ("qrl-play", "qrl", True),
+    "model": ("qrl", "qrl", False, ()),
+    "model-tdrp": ("tdrp", "tdrp", False, ()),
+    "model-play": ("qrl-play", "qrl", True, ()),
+    "model-object": ("qrl-object", "qrl", False, (ROBOT_STATE,)),
 }
 
 
@@ -184,9 +194,11 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         return {}
     data = load_dataset(demos_of(root, task, scale))
     models = {}
-    for name, method, with_play in encoders:
+    for name, method, with_play, ignored in encoders:
         fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
-        config = FitConfig(method=method, step=25, epochs=scale.fit_epochs)
+        names = list(data.meta.obs_names)
+        columns = tuple(names[i] for i in matching_columns(names, ignored))  # the cache keys the names
+        config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_columns=columns)
         encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)
         goals = make_goals(encoder, data)  # the demos' successes and starts, as `tdrp goals demos.mcap`
         preset = task if task in TABLE_2 else None

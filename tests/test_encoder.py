@@ -297,6 +297,13 @@ def test_ignored_columns_leave_phi_blind_to_them(tiny_dataset, tmp_path):
     unknown = run_tdrp(*fit, "-o", tmp_path / "unknown.pt", "--ignore-columns", "observation[2],speed")
     assert unknown.code == 2 and "--ignore-columns: speed not among" in unknown.error_line()
     assert not (tmp_path / "unknown.pt").exists()
+    # a pattern: `*` any characters, `?` one, brackets literal (robosuite: `robot0_proprio-state*`)
+    pattern = run_tdrp(*fit, "-o", tmp_path / "pattern.pt", "--ignore-columns", "desired_goal*,observation[?]")
+    assert pattern.code == 0, pattern.stderr
+    ignored = [*(f"observation[{i}]" for i in range(4)), "desired_goal[0]", "desired_goal[1]"]
+    assert pattern.json()["ignored_columns"] == [n for n in names if n in ignored]
+    nothing = run_tdrp(*fit, "-o", tmp_path / "nothing.pt", "--ignore-columns", "robot?_proprio-state*")
+    assert nothing.code == 2 and "--ignore-columns: robot?_proprio-state* not among" in nothing.error_line()
     for bad, problem in (([99], "must be some, not all"), (["x"], "not a list of column indices")):
         broken = tmp_path / f"broken-{bad[0]}.pt"
         torch.save({**payload, "config": {**payload["config"], "ignored": bad}}, broken)

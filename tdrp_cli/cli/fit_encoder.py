@@ -84,8 +84,9 @@ def fit_encoder_command(
     ignore_columns: Annotated[
         str,
         typer.Option(
-            help="Observation columns phi leaves out, by name, comma-separated (a name the data lacks: the "
-            "error lists them all). Recorded in the encoder file."
+            help="Observation columns phi leaves out, comma-separated: names, or patterns where * is any "
+            "characters and ? one ('robot?_proprio-state*': a robosuite robot's own state). One that names "
+            "nothing is an error listing every column. Recorded in the encoder file."
         ),
     ] = "",
     drop_nonfinite: DropNonFiniteOpt = False,

@@ -8,6 +8,7 @@ episodes, the normaliser, the optimiser and the epochs. Every method writes the 
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -246,12 +247,31 @@ class FitResult:
 
 
 def named_columns(data: Dataset, config: FitConfig) -> tuple[int, ...]:
-    """The indices of the observation columns `--ignore-columns` names; an unknown name is an error."""
-    names = list(data.meta.obs_names)
-    unknown = [c for c in config.ignore_columns if c not in names]
+    """The indices of the observation columns `--ignore-columns` names (`matching_columns`)."""
+    return matching_columns(list(data.meta.obs_names), config.ignore_columns)
+
+
+def matching_columns(names: list[str], entries: tuple[str, ...]) -> tuple[int, ...]:
+    """The indices, in column order, of the columns `entries` name: each a column's name, or else a
+    pattern in which `*` stands for any characters and `?` for one, all else literal (names hold
+    brackets: `robot0_proprio-state*` is every column of the robot's own state). An entry that
+    names nothing is an error."""
+    chosen: set[int] = set()
+    unknown = []
+    for entry in entries:
+        if entry in names:
+            chosen.add(names.index(entry))
+            continue
+        matched = set()
+        if "*" in entry or "?" in entry:
+            pattern = re.compile(re.escape(entry).replace(r"\*", ".*").replace(r"\?", "."))
+            matched = {i for i, name in enumerate(names) if pattern.fullmatch(name)}
+        if not matched:
+            unknown.append(entry)
+        chosen |= matched
     if unknown:
         raise OptionError(f"--ignore-columns: {', '.join(unknown)} not among the data's columns ({', '.join(names)})")
-    return tuple(names.index(c) for c in config.ignore_columns)
+    return tuple(sorted(chosen))
 
 
 def fit_encoder(data: Dataset, config: FitConfig, on_epoch: Callable[[EpochReport], None] | None = None) -> FitResult:
