@@ -44,7 +44,9 @@ def test_train_writes_a_complete_run_directory(shaping_models, tmp_path):
     evaluation = run_tdrp("evaluate", ENV, files.policy, "--episodes", "2", "--json")
     assert evaluation.code == 0, evaluation.stderr
     distances = {"start_distance", "final_distance", "least_distance", "failed_end_fraction"}
-    assert set(evaluation.json()) == {"episodes", "success_rate", "mean_return", "mean_length"} | distances
+    figures = {"episodes", "stochastic", "success_rate", "mean_return", "mean_length"}
+    assert set(evaluation.json()) == figures | distances
+    assert evaluation.json()["stochastic"] is False
     assert all(evaluation.json()[k] is None for k in distances)  # no reward model, no distances
     judged = run_tdrp(
         "evaluate", ENV, files.policy, "--episodes", "2", "--reward-model", shaping_models / "reward.pt", "--json"
