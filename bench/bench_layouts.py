@@ -323,10 +323,16 @@ def endings(env: str, policy: Path, episodes: int, stochastic: bool = False) -> 
     return out
 
 
-# best.zip's evaluations (cache file bench-<key>.json in the run): deterministic, and sampled
-EVALUATIONS = {"endings": False, "sampled": True}
+# best.zip's evaluations, by a shaping row's field: (the run's cache file bench-<stem>.json, sampled)
+EVALUATIONS = {"evaluated": ("endings", False), "sampled": ("sampled", True)}
 # a shaping row's success figures: at the end, the best during the run, best.zip deterministic, sampled
-FIGURES = ("final", "best", "evaluated", "sampled")
+FIGURES = ("final", "best", *EVALUATIONS)
+# how the report names them
+FIGURE_NAMES = {
+    "final": "last-100-episode",
+    "evaluated": "best.zip evaluated",
+    "sampled": "best.zip sampled",
+}
 
 
 def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) -> dict:
@@ -345,14 +351,13 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
     )
     policy = run.best_policy if run.best_policy.exists() else run.policy
     evaluated = {}
-    for key, stochastic in EVALUATIONS.items():
-        cached = run.path / f"bench-{key}.json"
+    for key, (stem, stochastic) in EVALUATIONS.items():
+        cached = run.path / f"bench-{stem}.json"
         if not cached.exists():
             # a run whose policy went NaN before any best.zip has no policy to evaluate: no success
             ends = endings(env, policy, scale.evaluations, stochastic) if policy.exists() else []
             cached.write_text(json.dumps(ends) + "\n")
         evaluated[key] = json.loads(cached.read_text())
-    ends = evaluated["endings"]
     curve = run.read_curve()
     best, _ = peak(curve)
     return {
@@ -361,10 +366,9 @@ def shaping_row(root: Path, seed: int, arm: str, ppo_seed: int, scale: Scale) ->
         "seed": ppo_seed,
         "final": float(curve["success_rate"][-1]) if len(curve["success_rate"]) else 0.0,
         "best": best,
-        "evaluated": float(np.mean([e["success"] for e in ends])) if ends else 0.0,
-        "sampled": float(np.mean([e["success"] for e in evaluated["sampled"]])) if evaluated["sampled"] else 0.0,
+        **{key: float(np.mean([e["success"] for e in ends])) if ends else 0.0 for key, ends in evaluated.items()},
         "diverged_at": json.loads(run.summary.read_text()).get("diverged_at"),
-        "endings": ends,
+        "endings": evaluated["evaluated"],
         "run": run.path.name,
     }
 
@@ -427,7 +431,7 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
             runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
             nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
             cells.append(
-                " / ".join(_pct([r[k] for r in runs]) if k in runs[0] else "-" for k in FIGURES)
+                " / ".join(_pct([r[k] for r in runs]) if all(k in r for r in runs) else "-" for k in FIGURES)
                 + (f" ({', '.join(nan)})" if nan else "")
                 if runs
                 else "not run"
@@ -504,7 +508,7 @@ def _seed_spread(shaping: list, key: str) -> float:
 
 # the success figures that measure the policy training measured: the last 100 training episodes,
 # and best.zip sampled as training samples
-SUCCESS_FIGURES = (("final", "last-100-episode"), ("sampled", "best.zip sampled"))
+SUCCESS_FIGURES = ("final", "sampled")
 
 
 def _outcomes(distances: list, shaping: list) -> list[str]:
@@ -513,16 +517,16 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
     text = []
     outcome = {}
     for arm in ARMS:
-        outcome[arm] = _per_layout(distances, shaping, arm, "evaluated")
-        for key, name in (("evaluated", "best.zip evaluated"), ("sampled", "best.zip sampled")):
-            values = _per_layout(distances, shaping, arm, key)
+        evaluations = {key: _per_layout(distances, shaping, arm, key) for key in EVALUATIONS}
+        outcome[arm] = evaluations["evaluated"]
+        for key, values in evaluations.items():
             done = values[~np.isnan(values)]
             if len(done):
                 text.append(
-                    f"- {ARM_LABELS[arm]}, {name}: median {np.median(done):.0%}, worst {done.min():.0%}, "
+                    f"- {ARM_LABELS[arm]}, {FIGURE_NAMES[key]}: median {np.median(done):.0%}, worst {done.min():.0%}, "
                     f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
                 )
-    spread = {key: _seed_spread(shaping, key) for key in ("final", "evaluated", "sampled")}
+    spread = {key: _seed_spread(shaping, key) for key in FIGURE_NAMES}
     if any(np.isfinite(v) for v in spread.values()):
         text.append(
             "- seed-to-seed spread (the widest max - min of one arm on one layout over its seeds, where an "
@@ -531,7 +535,8 @@ def _outcomes(distances: list, shaping: list) -> list[str]:
         )
     for family in FAMILIES:
         which = "PPO as the maze preset has it" if not family else "PPO" + FAMILY_LABELS[family]
-        for key, name in (*SUCCESS_FIGURES, ("evaluated", "best.zip evaluated")):
+        for key in (*SUCCESS_FIGURES, "evaluated"):
+            name = FIGURE_NAMES[key]
             raw, qrl, true = (_per_layout(distances, shaping, r + family, key) for r in REWARDS)
             ok = ~np.isnan(qrl) & ~np.isnan(raw) & ~np.isnan(true)
             if not ok.any():
@@ -571,7 +576,8 @@ def _predictions(distances: list, shaping: list) -> list[str]:
             continue
         # an arm is judged by the figures of its own encoder (the online arm starts from qrl's)
         figures = play_predictors(reward_of(arm)) if reward_of(arm) in PLAY_ENCODERS else PREDICTORS
-        for key, name in (("evaluated", "best.zip evaluated"), *SUCCESS_FIGURES):
+        for key in ("evaluated", *SUCCESS_FIGURES):
+            name = FIGURE_NAMES[key]
             success = _per_layout(distances, shaping, arm, key)
             ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances])
             if ok.sum() < 2:

@@ -194,9 +194,9 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         return {}
     data = load_dataset(demos_of(root, task, scale))
     models = {}
+    names = list(data.meta.obs_names)
     for name, method, with_play, ignored in encoders:
         fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
-        names = list(data.meta.obs_names)
         columns = tuple(names[i] for i in matching_columns(names, ignored))  # the cache keys the names
         config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_columns=columns)
         encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)

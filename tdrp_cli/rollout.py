@@ -101,8 +101,7 @@ class TrainedPolicy:
             env = SimpleNamespace(observation_space=space, action_space=env.action_space)
         self.model = load_policy(path, env)
         self._redraw_every = noise_period(self.model)
-        self._rng_state = None  # the episode's own torch generator state (stochastic only)
-        self._steps = 0
+        self.reset(0)  # an episode's own torch generator state and step count (stochastic only)
 
     def reset(self, seed: int) -> None:
         if self.stochastic:
