@@ -59,6 +59,7 @@ from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.reward.presets import TABLE_2, start_scaled_lambda  # noqa: E402
+from tdrp_cli.reward.shape import guarded  # noqa: E402
 from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
@@ -79,6 +80,7 @@ class Arm:
     reward: str  # sparse | dense | a reward model (ENCODER_OF: model, model-tdrp, model-play, model-object)
     seeds: int | None = None  # None: the task's seeds
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
+    support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
 
 
 ARMS = (
@@ -95,6 +97,18 @@ ARMS = (
     # their offsets from the gripper), it rates those parked states at 97-102% of their start's
     # distance (qrl 48-53%, play 28-36%; README)
     Arm("sac-model-object", "SAC, reward model (qrl on the object state)", "sac", "model-object", seeds=1),
+    # and each parked state is off the demos (4.13 normalised units from the nearest demo state,
+    # against 1.17 between demos): guarded by the demos' states (`shape --support`), no state rates
+    # better than the nearest demo state, and the object arm's parked states rate at 120-125% of
+    # their start's distance instead of 18-55% (README)
+    Arm(
+        "sac-model-object-support",
+        "SAC, reward model (qrl on the object state, guarded by the demos)",
+        "sac",
+        "model-object",
+        seeds=1,
+        support=True,
+    ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
@@ -204,6 +218,8 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         preset = task if task in TABLE_2 else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
         models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
+        if any(ENCODER_OF[a.reward][0] == name and a.support for a in arms):
+            models[name + SUPPORTED] = guarded(models[name], data)  # as `shape --support demos.mcap`
     return models
 
 
@@ -224,8 +240,13 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     }
 
 
+SUPPORTED = "+support"  # a guarded reward model's key in reward_models' result, after its encoder's name
+
+
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
-    return models.get(ENCODER_OF[arm.reward][0]) if arm.reward in ENCODER_OF else None
+    if arm.reward not in ENCODER_OF:
+        return None
+    return models.get(ENCODER_OF[arm.reward][0] + (SUPPORTED if arm.support else ""))
 
 
 def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, results: Path) -> None:

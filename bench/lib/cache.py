@@ -157,6 +157,8 @@ def reward_key(reward: object | None) -> dict | None:
             "goal_states": array_digest(reward.goal_states),
             "preset": reward.preset,
             "step": reward.step,
+            # only where there is one, so runs keyed before supports existed stay found
+            **({"support_states": array_digest(reward.support.states)} if reward.support else {}),
         }
     return record
 

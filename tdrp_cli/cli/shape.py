@@ -28,6 +28,18 @@ def shape_command(
         str, typer.Option(help="paper: r - lambda*d(s'); potential: r + gamma*Phi(s') - Phi(s).")
     ] = "paper",
     gamma: Annotated[float, typer.Option(help="Discount of the potential form (match PPO's).")] = 0.99,
+    support: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Logged data (repeatable) whose states guard the distance: no state off them rates better than "
+            "the nearest of them, plus --support-slope per normalised unit off.",
+            show_default=False,
+        ),
+    ] = None,
+    support_slope: Annotated[
+        float | None,
+        typer.Option(help="Distance per normalised unit off the support; default: the distance's slope along it."),
+    ] = None,
     explain: Annotated[bool, typer.Option(help="Print raw beside shaped returns of a few episodes.")] = False,
     episodes: Annotated[int, typer.Option(help="Episodes to explain.")] = 5,
     force: ForceOpt = False,
@@ -67,7 +79,7 @@ def shape_command(
     if output is None:
         raise OptionError("shape needs -o/--output")
     check_new_output(output, force)
-    model = make_reward_model(paths[0], paths[1], lam, preset, form, gamma)
+    model = make_reward_model(paths[0], paths[1], lam, preset, form, gamma, support or (), support_slope)
     model.save(output)
     result = {
         "output": str(output),
@@ -78,6 +90,7 @@ def shape_command(
         "preset": model.preset,
         "obs_dim": model.obs_dim,
         "env_spec": model.env_spec,
+        "support": model.support.describe() if model.support else None,
     }
     if json_out:
         print_json(result)
@@ -85,4 +98,9 @@ def shape_command(
         typer.echo(
             f"wrote {output}: lambda {model.lam:.4g} ({model.preset or 'given'}), form {model.form}, "
             f"mode {model.mode}, obs dim {model.obs_dim}, made on {model.env_spec}"
+            + (
+                f", guarded by {model.support.states.shape[0]} logged states (slope {model.support.slope:.3g})"
+                if model.support
+                else ""
+            )
         )

@@ -563,7 +563,7 @@ def iter_episodes(paths: Sequence[str | Path], nonfinite: str = "error") -> Iter
             )
 
 
-def _env_name(spec: str) -> tuple[str, str]:
+def env_name(spec: str) -> tuple[str, str]:
     """The family and name of an env spec, its options left out."""
     from tdrp_cli.envs.spec import parse_env_spec  # here: only for specs that differ in their text
     from tdrp_cli.errors import EnvSpecError
@@ -595,7 +595,7 @@ def _incompatibility(first: DatasetMeta, first_path: Path, meta: DatasetMeta) ->
     if layouts:
         same_env = list(meta.maze_rows) == list(first.maze_rows)
     else:
-        same_env = meta.env_spec == first.env_spec or _env_name(meta.env_spec) == _env_name(first.env_spec)
+        same_env = meta.env_spec == first.env_spec or env_name(meta.env_spec) == env_name(first.env_spec)
     if not same_env:
         why = "another maze layout" if layouts else "another env; only the options after '?' may differ"
         return f"recorded on {meta.env_spec}, {first_path} on {first.env_spec} ({why})"

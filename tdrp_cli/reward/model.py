@@ -1,9 +1,11 @@
 """The reward model: r' = R(s,a) - lambda * min_k ||phi(s') - c_k|| (`paper`), or potential-based
 shaping r' = R(s,a) + gamma * Phi(s') - Phi(s), Phi(s) = -lambda * min_k ||phi(s) - c_k||
-(`potential`, Ng et al. 1999). s' is the state the action led to.
+(`potential`, Ng et al. 1999). s' is the state the action led to. With a support (the logged
+states, reward/support.py), d is guarded: off the data no state rates better than the nearest
+logged one.
 
-One `torch.save` of tensors and primitives: the encoder, the centres, lambda, the form, and the
-obs dim and env spec it was made for.
+One `torch.save` of tensors and primitives: the encoder, the centres, lambda, the form, the obs
+dim and env spec it was made for, and the support's states and slope where it has one.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from tdrp_cli.goals import MODES, GoalSet
 from tdrp_cli.reward.inference import FrozenDistance
 from tdrp_cli.reward.interface import FORMS, check_shaping_options, shaped_rewards
 from tdrp_cli.reward.presets import default_preset, preset_lambda
+from tdrp_cli.reward.support import Support, SupportGuard
 
 REWARD_FORMAT = "tdrp.reward"
 REWARD_VERSION = 1
@@ -43,6 +46,7 @@ class RewardModel:
     preset: str = ""
     goal_states: torch.Tensor | None = None  # raw goal states, for online TDRP to re-encode
     step: int = 0  # the encoder's training step (online TDRP keeps it)
+    support: Support | None = None  # the logged states d is guarded by (reward/support.py)
 
     def __post_init__(self) -> None:
         for ok, problem in self._rules():
@@ -50,6 +54,7 @@ class RewardModel:
                 raise OptionError(f"reward model: {problem}")
         self.encoder.eval()
         self._distance = FrozenDistance(self.encoder, self.centres)
+        self._guard = SupportGuard(self.support, self.encoder, self._distance) if self.support else None
 
     def _rules(self) -> list[tuple[bool, str]]:
         config, centres, states = self.encoder.config, self.centres, self.goal_states
@@ -66,6 +71,10 @@ class RewardModel:
                 states is None or _finite_matrix(states, config.obs_dim),
                 f"goal states must be a finite N x {config.obs_dim} tensor (the encoder's input width)",
             ),
+            (
+                self.support is None or _finite_matrix(self.support.states, config.obs_dim),
+                f"support states must be a finite N x {config.obs_dim} tensor (the encoder's input width)",
+            ),
         ]
 
     @property
@@ -73,8 +82,10 @@ class RewardModel:
         return self.encoder.config.obs_dim
 
     def distance(self, obs: np.ndarray) -> np.ndarray:
-        """min_k ||phi(s) - c_k|| for a (N, obs_dim) batch, in one forward pass."""
-        return self._distance(obs)
+        """min_k ||phi(s) - c_k|| for a (N, obs_dim) batch, in one forward pass, guarded by the
+        support where the model has one."""
+        distance = self._distance(obs)
+        return self._guard(obs, distance) if self._guard else distance
 
     @classmethod
     def from_goals(
@@ -87,6 +98,7 @@ class RewardModel:
         gamma: float = 0.99,
         env_spec: str | None = None,
         step: int = 0,
+        support: Support | None = None,
     ) -> RewardModel:
         """The one way a reward model is assembled (`shape`, online updates, benchmarks): lambda
         given, or from `preset` (default: the one the env spec implies; see reward/presets.py)."""
@@ -101,7 +113,7 @@ class RewardModel:
             lam = preset_lambda(preset, goals.start_distance)
         states = torch.from_numpy(goals.goal_states) if goals.goal_states is not None else None
         centres = torch.from_numpy(goals.centres)
-        return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step)
+        return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step, support)
 
     def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
         """Shaped rewards from the raw ones and the distances of s (before) and s' (after)."""
@@ -115,6 +127,7 @@ class RewardModel:
             "mode": self.mode,
             "gamma": self.gamma,
             "env_spec": self.env_spec,
+            **({"support": self.support.describe()} if self.support else {}),
         }
 
     def shaped_return(self, states: np.ndarray, rewards: np.ndarray) -> float:
@@ -142,6 +155,8 @@ class RewardModel:
                 "preset": self.preset,
                 "goal_states": self.goal_states,
                 "step": self.step,
+                "support_states": None if self.support is None else self.support.states.detach().clone(),
+                "support_slope": None if self.support is None else float(self.support.slope),
                 "tool_version": __version__,
                 **(extra or {}),
             },
@@ -157,6 +172,10 @@ class RewardModel:
         obs_dim = fields.integer("obs_dim", minimum=1, default=encoder.config.obs_dim)
         if obs_dim != encoder.config.obs_dim:
             raise fields.fail("obs_dim", f"is {obs_dim}, its encoder takes {encoder.config.obs_dim}-d observations")
+        states = fields.tensor("support_states", (None, obs_dim), optional=True)
+        support = None
+        if states is not None:
+            support = Support(states.float(), fields.number("support_slope", minimum=0))
         return cls(
             encoder,
             fields.tensor("centres", (None, encoder.config.out_dim)).float(),
@@ -168,6 +187,7 @@ class RewardModel:
             fields.text("preset", default=""),
             fields.tensor("goal_states", (None, obs_dim), optional=True),
             fields.integer("step", minimum=0, default=0),
+            support,
         )
 
 

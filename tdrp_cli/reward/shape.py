@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from tdrp_cli.data.reader import Dataset
+from tdrp_cli.data.reader import Dataset, env_name, load_dataset
 from tdrp_cli.encoder.io import encoder_fingerprint, load_encoder
 from tdrp_cli.errors import ModelFileError, OptionError
 from tdrp_cli.goals import GoalSet
 from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.support import Support, on_data_slope, support_states
 
 
 def make_reward_model(
@@ -21,8 +24,16 @@ def make_reward_model(
     preset: str | None = None,
     form: str = "paper",
     gamma: float = 0.99,
+    support: Sequence[Path] = (),
+    support_slope: float | None = None,
 ) -> RewardModel:
-    """`tdrp shape`: the encoder and goals files, checked to belong together, made one model."""
+    """`tdrp shape`: the encoder and goals files, checked to belong together, made one model;
+    with `support` data, its distance guarded by those logged states (reward/support.py), at
+    `support_slope` (None: the distance's own slope along that data)."""
+    if support_slope is not None and not support:
+        raise OptionError("--support-slope needs --support DATA")
+    if support_slope is not None and not (np.isfinite(support_slope) and support_slope >= 0):
+        raise OptionError(f"--support-slope must be >= 0 and finite, got {support_slope}")
     encoder, header = load_encoder(encoder_path)
     goals = GoalSet.load(goals_path)
     if goals.encoder_fingerprint != encoder_fingerprint(encoder):
@@ -41,7 +52,30 @@ def make_reward_model(
             raise ModelFileError(f"{goals_path}: {width}-d {what}, but {encoder_path} works on {expected}-d {of}")
     env_spec = header.get("data", {}).get("env_spec", goals.env_spec)
     step = int(header.get("train", {}).get("step", 0))
-    return RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
+    model = RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
+    if not support:
+        return model
+    data = load_dataset(support)
+    fitted_on = header.get("data", {})
+    names = fitted_on.get("obs_names")
+    if names is not None and list(data.meta.obs_names) != list(names):
+        raise OptionError(f"{data.shards[0]}: its observation names differ from those {encoder_path} was fitted on")
+    if env_spec and env_name(data.meta.env_spec) != env_name(env_spec):
+        raise OptionError(f"{data.shards[0]}: recorded on {data.meta.env_spec}, {encoder_path} on {env_spec}")
+    return guarded(model, data, support_slope)
+
+
+def guarded(model: RewardModel, data: Dataset, slope: float | None = None) -> RewardModel:
+    """`model` with its distance guarded by the states of `data` (the support), at `slope` (None:
+    the unguarded distance's median slope along that data)."""
+    if data.obs.shape[1] != model.obs_dim:
+        raise OptionError(
+            f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}"
+        )
+    if slope is None:
+        slope = on_data_slope(model.distance, model.encoder, data)
+    states = torch.from_numpy(support_states(data))
+    return replace(model, support=Support(states, float(slope)))
 
 
 @dataclass(frozen=True)

@@ -209,7 +209,11 @@ class OnlineTDRP(BaseCallback):
             lam = start_scaled_lambda(goals.start_distance, target)
         form = self.initial.form if self.initial is not None else self.options.form
         gamma = self.initial.gamma if self.initial is not None else float(self.model.gamma)
-        model = RewardModel.from_goals(encoder, goals, lam, None, form, gamma, env_spec, self.trainer.config.step)
+        # the initial model's support guards every refitted one (its logged states' distances re-encoded)
+        support = self.initial.support if self.initial is not None else None
+        model = RewardModel.from_goals(
+            encoder, goals, lam, None, form, gamma, env_spec, self.trainer.config.step, support
+        )
         model.preset = "online"
         return model
 
