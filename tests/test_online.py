@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import types
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -65,9 +66,13 @@ def test_online_and_skill_chaining(shaping_models, tiny_dataset, tmp_path):
 
 
 def test_online_qrl_trains_on_the_logged_and_the_policys_episodes(shaping_models, tiny_dataset, tmp_path):
-    run = tmp_path / "run"
+    run, reward = tmp_path / "run", tmp_path / "guarded.pt"  # guarded by the logged states: every refit keeps it
+    made = run_tdrp(
+        "shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "--support", tiny_dataset, "-o", reward
+    )
+    assert made.code == 0, made.stderr
     result = run_tdrp(
-        "train", ENV, "-o", run, "--timesteps", "1024", "--reward-model", shaping_models / "reward.pt", "--online",
+        "train", ENV, "-o", run, "--timesteps", "1024", "--reward-model", reward, "--online",
         "--online-method", "qrl", "--online-data", tiny_dataset, *TINY_PPO, "--json",
     )  # fmt: skip
     assert result.code == 0, result.stderr
@@ -76,10 +81,12 @@ def test_online_qrl_trains_on_the_logged_and_the_policys_episodes(shaping_models
     updates = [row.split(",") for row in (run / "progress.csv").read_text().splitlines()]
     column = updates[0].index("tdrp/online_updates")
     assert max(float(r[column]) for r in updates[1:] if r[column]) >= 1  # every 4 rollouts, once an episode ended
-    initial, online = RewardModel.load(shaping_models / "reward.pt"), RewardModel.load(run / "reward-online.pt")
+    initial, online = RewardModel.load(reward), RewardModel.load(run / "reward-online.pt")
     states = load_dataset(tiny_dataset).obs
     assert not np.allclose(initial.encoder.encode(states), online.encoder.encode(states))
     assert online.lam > 0 and online.centres.shape[1] == initial.centres.shape[1]
+    assert torch.equal(online.support.states, initial.support.states) and online.support.slope == initial.support.slope
+    assert np.allclose(online.distance(states), replace(online, support=None).distance(states))  # D = d on the data
 
 
 def test_online_option_errors_name_the_problem_and_write_nothing(shaping_models, tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -12,6 +14,7 @@ from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
 from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.support import on_data_slope
 from tdrp_cli.reward.wrapper import ShapedReward
 
 
@@ -115,6 +118,59 @@ def test_shape_refuses_goals_of_another_encoder(shaping_models, tiny_dataset, tm
     )
     result = run_tdrp("shape", tmp_path / "other.pt", shaping_models / "goals.pt", "-o", tmp_path / "r.pt")
     assert result.code == 2 and "another encoder" in result.error_line()
+
+
+def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, tmp_path):
+    result = run_tdrp(
+        "shape",
+        shaping_models / "enc.pt",
+        shaping_models / "goals.pt",
+        "--support",
+        tiny_dataset,
+        "-o",
+        tmp_path / "r.pt",
+        "--json",
+    )
+    assert result.code == 0, result.stderr
+    data = load_dataset(tiny_dataset)
+    guarded = RewardModel.load(tmp_path / "r.pt")
+    plain = replace(guarded, support=None)
+    support = result.json()["support"]
+    assert support["states"] == data.num_steps + data.num_episodes  # every state, each episode's last too
+    assert support["slope"] == pytest.approx(on_data_slope(plain.distance, plain.encoder, data))
+    assert support["slope"] > 0
+    states = np.concatenate([data.episode_states(e) for e in range(data.num_episodes)])
+    assert np.allclose(guarded.distance(states), plain.distance(states))  # on the data, D = d
+    # off the data (the point moved 0.4 across, its velocity reversed): never below the nearest logged
+    # state's distance, and above it by the slope per normalised unit off
+    off = states.copy()
+    off[:, data.meta.obs_names.index("observation[0]")] += 0.4
+    off[:, [data.meta.obs_names.index(f"observation[{i}]") for i in (2, 3)]] *= -1
+    normalised = plain.encoder.normalise(torch.as_tensor(states)).numpy()
+    gaps = np.linalg.norm(plain.encoder.normalise(torch.as_tensor(off)).numpy()[:, None] - normalised[None], axis=2)
+    nearest, gap = gaps.argmin(axis=1), gaps.min(axis=1)
+    logged = plain.distance(states)[nearest]
+    supported = guarded.distance(off)
+    assert np.all(supported >= plain.distance(off) - 1e-9)
+    assert np.allclose(supported, np.maximum(plain.distance(off), logged) + support["slope"] * gap, atol=1e-4)
+    assert (supported > logged).mean() > 0.9
+
+
+def test_support_data_must_be_the_encoders_env(shaping_models, tmp_path):
+    for env, problem in (
+        ("maze:umaze", "8-d observations, the reward model takes 10"),
+        ("maze:medium?distractors=2", "recorded on maze:medium?distractors=2"),
+    ):
+        other = tmp_path / "other.mcap"
+        assert run_tdrp("collect", env, "--episodes", "1", "--max-steps", "5", "-o", other, "--force").code == 0
+        out = tmp_path / "r.pt"
+        result = run_tdrp(
+            "shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "--support", other, "-o", out
+        )
+        assert (
+            result.code == 2 and result.error_line().startswith(f"tdrp: error: {other}: ") and problem in result.stderr
+        )
+        assert not out.exists()
 
 
 def test_preset_door_is_the_papers(shaping_models, tmp_path):

@@ -297,6 +297,15 @@ def _nan_at_first(tensor):
     return tensor
 
 
+def _supported(slope):
+    """A support of three states, at `slope`."""
+
+    def edit(payload):
+        payload["support_states"], payload["support_slope"] = torch.zeros(3, 10), slope
+
+    return edit
+
+
 REWARD_EDITS = [
     (_set("lambda", value="0.1"), "lambda is '0.1' (type str), not a number"),
     (_set("lambda", value=float("inf")), "lambda is inf, not a finite number"),
@@ -307,6 +316,10 @@ REWARD_EDITS = [
     (_set("centres", value=lambda c: c[:, :5]), "centres has shape (6, 5), expected (N, 32)"),
     (_set("centres", value=_nan_at_first), "centres has 1 NaN or inf value"),
     (_set("goal_states", value=_nan_at_first), "goal_states has 1 NaN or inf value"),
+    (_set("support_states", value=torch.zeros(3, 4)), "support_states has shape (3, 4), expected (N, 10)"),
+    (_set("support_states", value=torch.full((3, 10), float("nan"))), "support_states has 30 NaN or inf values"),
+    (_supported(slope=-0.5), "support_slope is -0.5, must be >= 0"),
+    (_supported(slope="steep"), "support_slope is 'steep' (type str), not a number"),
     (_set("encoder", "state_dict", "net.0.weight", value=_nan_at_first), "encoder.state_dict.net.0.weight has 1 NaN"),
     (_set("encoder", "config", "hidden", value="256"), "encoder.config.hidden is '256', not a list of integers"),
 ]
@@ -370,6 +383,14 @@ def test_bad_goals_fields(tmp_path, models, edit, problem):
         (["shape", "{encoder}", "{goals}", "--lambda", "inf", "-o", "{out}/r.pt"], "--lambda must be >= 0 and finite"),
         (["shape", "{encoder}", "{goals}", "--lambda", "nan", "-o", "{out}/r.pt"], "--lambda must be >= 0 and finite"),
         (["shape", "{encoder}", "{goals}", "--lambda", "-1", "-o", "{out}/r.pt"], "--lambda must be >= 0 and finite"),
+        (
+            ["shape", "{encoder}", "{goals}", "--support-slope", "1", "-o", "{out}/r.pt"],
+            "--support-slope needs --support",
+        ),
+        (
+            ["shape", "{encoder}", "{goals}", "--support", "{data}", "--support-slope", "-1", "-o", "{out}/r.pt"],
+            "--support-slope must be >= 0 and finite",
+        ),
         (["shape", "--explain", "{reward}", "{data}", "--episodes", "-2"], "--episodes must be >= 1, got -2"),
         (["goals", "{encoder}", "{data}", "--clusters", "0", "-o", "{out}/g.pt"], "--clusters must be >= 1"),
         (["viz", "{encoder}", "{data}", "--episodes", "0", "-o", "{out}/f.png"], "--episodes must be >= 1"),

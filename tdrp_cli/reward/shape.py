@@ -56,12 +56,24 @@ def make_reward_model(
     if not support:
         return model
     data = load_dataset(support)
-    fitted_on = header.get("data", {})
-    names = fitted_on.get("obs_names")
-    if names is not None and list(data.meta.obs_names) != list(names):
-        raise OptionError(f"{data.shards[0]}: its observation names differ from those {encoder_path} was fitted on")
-    if env_spec and env_name(data.meta.env_spec) != env_name(env_spec):
-        raise OptionError(f"{data.shards[0]}: recorded on {data.meta.env_spec}, {encoder_path} on {env_spec}")
+    names = header.get("data", {}).get("obs_names")
+    problems = [
+        (
+            data.obs.shape[1] != model.obs_dim,
+            f"{data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}",
+        ),
+        (
+            names is not None and list(data.meta.obs_names) != list(names),
+            f"observation names differ from {encoder_path}'s data's",
+        ),
+        (
+            bool(env_spec) and env_name(data.meta.env_spec) != env_name(env_spec),
+            f"recorded on {data.meta.env_spec}, {encoder_path} on {env_spec}",
+        ),
+    ]
+    for bad, problem in problems:
+        if bad:
+            raise OptionError(f"{data.shards[0]}: {problem}")
     return guarded(model, data, support_slope)
 
 

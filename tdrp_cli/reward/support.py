@@ -24,8 +24,10 @@ from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import OptionError
 
 # the most logged states a guard keeps (evenly strided over the data, every episode's end kept):
-# each distance queries its nearest neighbour, and SAC queries 512 states per gradient step
-MAX_SUPPORT_STATES = 20_000
+# each distance queries its nearest neighbour, SAC 512 of them per gradient step, and the query's
+# cost grows with the states kept (bench/bench_reward.py: at 20,000, 33 ms per SAC batch on Door's
+# object state, 146 ms on its whole observation, beside a 56 ms gradient step)
+MAX_SUPPORT_STATES = 5_000
 
 
 @dataclass(frozen=True)

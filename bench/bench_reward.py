@@ -1,0 +1,71 @@
+"""What the support guard (`shape --support`) costs a reward model's distance, side by side.
+
+Per shape of problem (the maze's 8-d observation, Door's 61-d one read whole, and Door's with only
+its 14 object-state columns read, as `--ignore-columns 'robot?_proprio-state*'` leaves it), the
+time of one `RewardModel.distance` call without and with a guard of MAX_SUPPORT_STATES logged
+states, at the batch PPO's wrapper passes (8 envs) and the one SAC's relabelling passes (512: a
+batch of 256 transitions, s and s'). The encoder is the default 256-256-32 MLP with random
+weights and the states are random: the time depends on the shapes alone. Interleaved rounds,
+best of each, this process's CPU time. Runs in `make bench`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from tdrp_cli.encoder.model import Encoder, EncoderConfig
+from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.support import MAX_SUPPORT_STATES, Support
+
+clock = time.process_time
+# (name, obs dim, columns the encoder reads)
+SHAPES = (("maze", 8, 8), ("Door, whole observation", 61, 61), ("Door, object state", 61, 14))
+BATCHES = (8, 512)
+
+
+def models(obs_dim: int, read: int, states: int) -> tuple[RewardModel, RewardModel]:
+    """An unguarded reward model and the same guarded by `states` random logged states."""
+    torch.manual_seed(0)
+    encoder = Encoder(EncoderConfig(obs_dim=obs_dim, ignored=tuple(range(read, obs_dim))))
+    plain = RewardModel(encoder, torch.randn(8, encoder.config.out_dim), lam=0.1)
+    logged = torch.randn(states, obs_dim)
+    guarded = RewardModel(encoder, plain.centres, lam=0.1, support=Support(logged, 0.5))
+    return plain, guarded
+
+
+def per_call(model: RewardModel, obs: np.ndarray, calls: int) -> float:
+    started = clock()
+    for _ in range(calls):
+        model.distance(obs)
+    return (clock() - started) / calls
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_reward", description=__doc__)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--states", type=int, default=MAX_SUPPORT_STATES)
+    args = parser.parse_args()
+    print(f"reward model distance per call, unguarded and guarded by {args.states:,} logged states (CPU time)")
+    print(f"{'observation':28s}{'batch':>6s}{'unguarded':>12s}{'guarded':>12s}{'ratio':>8s}")
+    rng = np.random.default_rng(0)
+    for name, obs_dim, read in SHAPES:
+        plain, guarded = models(obs_dim, read, args.states)
+        for batch in BATCHES:
+            obs = rng.standard_normal((batch, obs_dim)).astype(np.float32)
+            calls = max(2000 // batch, 5)
+            best = {"plain": np.inf, "guarded": np.inf}
+            for _ in range(args.rounds):
+                best["plain"] = min(best["plain"], per_call(plain, obs, calls))
+                best["guarded"] = min(best["guarded"], per_call(guarded, obs, calls))
+            print(
+                f"{name:28s}{batch:6d}{best['plain'] * 1e6:10.0f}us{best['guarded'] * 1e6:10.0f}us"
+                f"{best['guarded'] / best['plain']:7.1f}x"
+            )
+
+
+if __name__ == "__main__":
+    main()
