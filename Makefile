@@ -45,6 +45,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.bench_data
 	$(BIN)/python -m bench.bench_encoder
 	$(BIN)/python -m bench.bench_robosuite_speed
+	$(BIN)/python -m bench.bench_reward
 
 # The paper's comparisons, rerunnable: every encoder's distance quality (with the step ablation),
 # PPO over 3 seeds for raw reward and each reward model on maze:medium and maze:detour, each with

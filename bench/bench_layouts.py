@@ -53,6 +53,7 @@ from tdrp_cli.eval.maze_truth import FreeSpaceGrid, maze_observations  # noqa: E
 from tdrp_cli.eval.metrics import evaluate, goal_centres, maze_truth  # noqa: E402
 from tdrp_cli.eval.plots import Landscape, plot_landscapes  # noqa: E402
 from tdrp_cli.goals import goal_distance  # noqa: E402
+from tdrp_cli.reward.shape import guarded  # noqa: E402
 from tdrp_cli.rl.presets import MAZE, SQUASHED_MEAN_CLIP, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
 from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
@@ -98,6 +99,12 @@ PLAY_IG_POTENTIAL = "qrl-play-ig-pot"
 # alone, as the true one is, so speed in any direction earns nothing
 PLAY_XY = "qrl-play-xy"
 VELOCITIES = ("observation[2]", "observation[3]")  # PointMaze's observation: x, y, vx, vy
+# and the default reward model guarded by the data it was made from (`shape --support`): no state
+# off the demos rates better than the nearest demo state, so the start cell's corners, where the
+# demos never go and the distance dips, rate at least what the demo states beside them do
+QRL_SUPPORT = "qrl-support"
+# and the ig play reward guarded by its own data, the demos and the random play
+PLAY_IG_SUPPORT = "qrl-play-ig-support"
 # each play encoder's fit options beside qrl's defaults (its reward's name is its cache prefix)
 PLAY_FITS = {
     PLAY: {},
@@ -113,6 +120,8 @@ ARMS = (
     QRL_IGNORING + CLIPPED,
     PLAY_IG_POTENTIAL + CLIPPED,
     PLAY_XY + CLIPPED,
+    QRL_SUPPORT + CLIPPED,
+    PLAY_IG_SUPPORT + CLIPPED,
 )
 # what the bench runs unless told: the preset as it is and `train --squash` as it is now; the
 # unclipped families stay in ARMS so that their runs (the NaN diagnosis) are still reported
@@ -127,6 +136,8 @@ _REWARD_LABELS = {
     QRL_IGNORING: "qrl, episode constants ignored",
     PLAY_IG_POTENTIAL: "qrl on demos and random play, episode constants ignored, potential form",
     PLAY_XY: "qrl on demos and random play, position only",
+    QRL_SUPPORT: "qrl, guarded by the demos",
+    PLAY_IG_SUPPORT: "qrl on demos and random play, episode constants ignored, guarded by both",
 }
 FAMILY_LABELS = {
     "": "",
@@ -303,6 +314,11 @@ def arm_reward(root: Path, seed: int, arm: str, scale: Scale):
     env = env_of(seed, scale)
     if arm == "true":
         return true_distance(layout_of(seed, scale), data.obs.shape[1], env)
+    if arm == QRL_SUPPORT:  # as `shape --support demos.mcap`
+        return guarded(arm_reward(root, seed, "qrl", scale), data)
+    if arm == PLAY_IG_SUPPORT:
+        played = load_dataset([training_data(root, seed, scale), play_data(root, seed, scale)])
+        return guarded(arm_reward(root, seed, PLAY_IGNORING, scale), played)
     if arm in (*PLAY_FITS, PLAY_IG_POTENTIAL):
         encoder, _ = play_encoder_of(root, seed, scale, PLAY_IGNORING if arm == PLAY_IG_POTENTIAL else arm)
     else:
@@ -380,8 +396,27 @@ def _pct(values) -> str:
     return f"{np.mean(values):.0%} ({', '.join(f'{100 * v:.0f}' for v in values)})"
 
 
+def with_unmeasured(scale: Scale, rows: dict) -> list[dict]:
+    """The distance rows, and for each layout with runs but no distance row yet its layout's own
+    figures alone (so a report made before the distance part has run still shows every run)."""
+    measured = {d["layout"] for d in rows["distance"]}
+    unmeasured = sorted({r["layout"] for r in rows["shaping"]} - measured)
+    placeholders = []
+    for seed in unmeasured:
+        layout = layout_of(seed, scale)
+        placeholders.append({"layout": seed, "ratio": layout.path_ratio, "free_cells": len(layout.free_cells)})
+    order = {seed: i for i, seed in enumerate(scale.layouts)}
+    return sorted(rows["distance"] + placeholders, key=lambda d: (order.get(d["layout"], len(order)), d["layout"]))
+
+
+def _figure(d: dict, key: str, spec: str) -> str:
+    return format(d[key], spec) if key in d else "not measured"
+
+
 def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> None:
-    distances, shaping = rows["distance"], rows["shaping"]
+    distances, shaping = with_unmeasured(scale, rows), rows["shaping"]
+    if not distances:
+        raise SystemExit(f"{out}: nothing to report: the rows store has no distance or shaping row yet")
     run = {r["arm"] for r in shaping}
     arms = [a for a in ARMS if a in run]  # columns for the arms with a run
     by = {(r["layout"], r["arm"], r["seed"]): r for r in shaping}
@@ -439,13 +474,13 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         played = "".join(
             f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f} | "
             if f"{name}_descent" in d
-            else "not fitted | "
+            else ("not fitted | " if "qrl_descent" in d else "not measured | ")
             for name in PLAY_ENCODERS.values()
         )
         text.append(
-            f"| {d['layout']} | {d['ratio']:.2f} | {d['qrl_spearman_goal']:.3f} | {d['qrl_descent']:.2f} | "
-            f"{d.get('qrl_start_climb', float('nan')):.2f} | {played}"
-            f"{d['tdrp_descent']:.2f} | {d['xy_descent']:.2f} | " + " | ".join(cells) + " |"
+            f"| {d['layout']} | {d['ratio']:.2f} | {_figure(d, 'qrl_spearman_goal', '.3f')} | "
+            f"{_figure(d, 'qrl_descent', '.2f')} | {_figure(d, 'qrl_start_climb', '.2f')} | {played}"
+            f"{_figure(d, 'tdrp_descent', '.2f')} | {_figure(d, 'xy_descent', '.2f')} | " + " | ".join(cells) + " |"
         )
     text += ["", "## Distribution over layouts", ""]
     for key, label in (
@@ -458,14 +493,17 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
     ):
         text += _distribution_line(label, [d[key] for d in distances if key in d], climb=key.endswith("climb"))
     text += _outcomes(distances, shaping)
-    png = out.parent / "results" / "layouts-grid.png"
-    png.parent.mkdir(parents=True, exist_ok=True)
-    grid_figure(root, scale, distances, shaping, png)
-    text += [
-        "",
-        f"![landscapes of the qrl distance over every layout, with where each arm's policy ended](results/{png.name})",
-        "",
-    ]
+    measured = [d for d in distances if "qrl_descent" in d]
+    if measured:  # the landscapes need each layout's encoder, fitted by the distance part
+        png = out.parent / "results" / "layouts-grid.png"
+        png.parent.mkdir(parents=True, exist_ok=True)
+        grid_figure(root, scale, measured, shaping, png)
+        text += [
+            "",
+            "![landscapes of the qrl distance over every layout, with where each arm's policy ended]"
+            f"(results/{png.name})",
+            "",
+        ]
     draws = out.parent / "results" / "layouts-goal-draws.png"
     if goal_draw_figure(root, scale, draws):
         text += [f"![the play encoders' landscape at three goal draws, and ignoring it](results/{draws.name})", ""]
@@ -579,7 +617,7 @@ def _predictions(distances: list, shaping: list) -> list[str]:
         for key in ("evaluated", *SUCCESS_FIGURES):
             name = FIGURE_NAMES[key]
             success = _per_layout(distances, shaping, arm, key)
-            ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances])
+            ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances], dtype=bool)
             if ok.sum() < 2:
                 continue
             text += [
@@ -623,6 +661,8 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         QRL_IGNORING + CLIPPED: ("P", "purple"),
         PLAY_IG_POTENTIAL + CLIPPED: ("v", "purple"),
         PLAY_XY + CLIPPED: ("X", "lime"),
+        QRL_SUPPORT + CLIPPED: ("h", "blue"),
+        PLAY_IG_SUPPORT + CLIPPED: ("h", "purple"),
         "raw" + CLIPPED: ("P", "black"),
         "qrl" + CLIPPED: ("P", "blue"),
         "true" + CLIPPED: ("P", "darkorange"),
@@ -669,7 +709,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
         "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross;\n"
         "qrl ignoring episode constants (clipped) purple plus, play ig in potential form purple triangle,\n"
-        "play, position only, lime cross",
+        "play, position only, lime cross; guarded by the data (`shape --support`): qrl blue, play ig purple hexagon",
         fontsize=9,
     )
     fig.tight_layout()
@@ -794,9 +834,6 @@ def main() -> None:
                             flush=True,
                         )
     if "report" in parts:
-        rows["distance"].sort(
-            key=lambda r: scale.layouts.index(r["layout"]) if r["layout"] in scale.layouts else r["layout"]
-        )
         report(args.out, scale, rows, args.results, command)
 
 

@@ -59,3 +59,9 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     fresh = _bench(tmp_path, "--parts", "report")
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     assert [line for line in (tmp_path / "LAYOUTS.md").read_text().splitlines() if line.startswith("| 900")] == rows
+    # a guarded arm (`shape --support`): its reward model carries the demos' states, and its row joins the store
+    proc = _bench(tmp_path, "--parts", "shaping", "--arms", "qrl-support-clip", "--layouts", "9001")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (config,) = (tmp_path / "cache").glob("layouts/runs/layout9001-qrl-support-clip-seed0-*/config.json")
+    assert json.loads(config.read_text())["reward"]["support"]["states"] > 0
+    assert ("qrl-support-clip", 9001) in {(r["arm"], r["layout"]) for r in json.loads(store.read_text())["shaping"]}

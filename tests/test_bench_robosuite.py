@@ -21,7 +21,7 @@ def _bench(tmp_path, *args):
 
 def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     results = tmp_path / "ROBOSUITE.md"
-    arms = "sac-model,sac-model-play,sac-model-object,sac-dense,ppo-sparse"
+    arms = "sac-model,sac-model-play,sac-model-object-support,sac-dense,ppo-sparse"
     proc = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = results.read_text()
@@ -29,14 +29,14 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert set(rows) == {
         "SAC, reward model (qrl) (1 seed)",
         "SAC, reward model (qrl on demos and random play) (1 seed)",
-        "SAC, reward model (qrl on the object state) (1 seed)",
+        "SAC, reward model (qrl on the object state, guarded by the demos) (1 seed)",
         "SAC, robosuite's dense reward (1 seed)",
         "PPO (Table 3), sparse reward (1 seed)",
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
     assert (tmp_path / "results" / "robosuite-door.png").read_bytes()[:4] == b"\x89PNG"
     # where the reward-model arm's policy ends, in its distance and off the demos, and its picture
-    for model in ("qrl", "qrl on demos and random play", "qrl on the object state"):
+    for model in ("qrl", "qrl on demos and random play", "qrl on the object state, guarded by the demos"):
         head = f"- SAC, reward model ({model}), seed 0, final:"
         (stall,) = [line for line in text.splitlines() if line.startswith(head)]
         assert "of 3 succeed" in stall and "from the nearest demo state" in stall, stall
