@@ -99,7 +99,7 @@ ARMS = (
     Arm("sac-model-object", "SAC, reward model (qrl on the object state)", "sac", "model-object", seeds=1),
     # and each parked state is off the demos (4.13 normalised units from the nearest demo state,
     # against 1.17 between demos): guarded by the demos' states (`shape --support`), no state rates
-    # better than the nearest demo state, and the object arm's parked states rate at 119-126% of
+    # better than the nearest demo state, and the object arm's parked states rate at 120-127% of
     # their start's distance instead of 18-55% (README)
     Arm(
         "sac-model-object-support",

@@ -141,8 +141,8 @@ def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, 
     assert support["slope"] > 0
     states = np.concatenate([data.episode_states(e) for e in range(data.num_episodes)])
     assert np.allclose(guarded.distance(states), plain.distance(states))  # on the data, D = d
-    # off the data (the point moved 0.4 across, its velocity reversed): never below the nearest logged
-    # state's distance, and above it by the slope per normalised unit off
+    # off the data (the point moved 0.4 across, its velocity reversed): within the tube d itself, beyond
+    # twice its radius never below the nearest logged state's distance, and the slope per unit beyond it
     off = states.copy()
     off[:, data.meta.obs_names.index("observation[0]")] += 0.4
     off[:, [data.meta.obs_names.index(f"observation[{i}]") for i in (2, 3)]] *= -1
@@ -150,10 +150,14 @@ def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, 
     gaps = np.linalg.norm(plain.encoder.normalise(torch.as_tensor(off)).numpy()[:, None] - normalised[None], axis=2)
     nearest, gap = gaps.argmin(axis=1), gaps.min(axis=1)
     logged = plain.distance(states)[nearest]
-    supported = guarded.distance(off)
-    assert np.all(supported >= plain.distance(off) - 1e-9)
-    assert np.allclose(supported, np.maximum(plain.distance(off), logged) + support["slope"] * gap, atol=1e-4)
-    assert (supported > logged).mean() > 0.9
+    supported, d, tube = guarded.distance(off), plain.distance(off), support["tube"]
+    assert 0 < tube < np.percentile(gap, 50)
+    held = np.clip(gap / tube - 1, 0, 1)
+    expected = d + held * np.maximum(logged - d, 0) + support["slope"] * np.maximum(gap - tube, 0)
+    assert np.allclose(supported, expected, atol=1e-4)
+    far = gap > 2 * tube
+    assert far.mean() > 0.5 and np.all(supported[far] >= logged[far] - 1e-6) and np.all(supported >= d - 1e-9)
+    assert np.allclose(supported[gap < tube], d[gap < tube])
 
 
 def test_support_data_must_be_the_encoders_env(shaping_models, tmp_path):

@@ -297,11 +297,11 @@ def _nan_at_first(tensor):
     return tensor
 
 
-def _supported(slope):
-    """A support of three states, at `slope`."""
+def _supported(slope=0.5, tube=0.1):
+    """A support of three states, at `slope`, with a tube of radius `tube`."""
 
     def edit(payload):
-        payload["support_states"], payload["support_slope"] = torch.zeros(3, 10), slope
+        payload["support_states"], payload["support_slope"], payload["support_tube"] = torch.zeros(3, 10), slope, tube
 
     return edit
 
@@ -320,6 +320,7 @@ REWARD_EDITS = [
     (_set("support_states", value=torch.full((3, 10), float("nan"))), "support_states has 30 NaN or inf values"),
     (_supported(slope=-0.5), "support_slope is -0.5, must be >= 0"),
     (_supported(slope="steep"), "support_slope is 'steep' (type str), not a number"),
+    (_supported(tube=float("nan")), "support_tube is nan, not a finite number"),
     (_set("encoder", "state_dict", "net.0.weight", value=_nan_at_first), "encoder.state_dict.net.0.weight has 1 NaN"),
     (_set("encoder", "config", "hidden", value="256"), "encoder.config.hidden is '256', not a list of integers"),
 ]

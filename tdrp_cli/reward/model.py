@@ -157,6 +157,7 @@ class RewardModel:
                 "step": self.step,
                 "support_states": None if self.support is None else self.support.states.detach().clone(),
                 "support_slope": None if self.support is None else float(self.support.slope),
+                "support_tube": None if self.support is None else float(self.support.tube),
                 "tool_version": __version__,
                 **(extra or {}),
             },
@@ -175,7 +176,9 @@ class RewardModel:
         states = fields.tensor("support_states", (None, obs_dim), optional=True)
         support = None
         if states is not None:
-            support = Support(states.float(), fields.number("support_slope", minimum=0))
+            support = Support(
+                states.float(), fields.number("support_slope", minimum=0), fields.number("support_tube", minimum=0)
+            )
         return cls(
             encoder,
             fields.tensor("centres", (None, encoder.config.out_dim)).float(),

@@ -14,7 +14,7 @@ from tdrp_cli.encoder.io import encoder_fingerprint, load_encoder
 from tdrp_cli.errors import ModelFileError, OptionError
 from tdrp_cli.goals import GoalSet
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import Support, on_data_slope, support_states
+from tdrp_cli.reward.support import Support, on_data_slope, support_states, tube_radius
 
 
 def make_reward_model(
@@ -86,8 +86,9 @@ def guarded(model: RewardModel, data: Dataset, slope: float | None = None) -> Re
         )
     if slope is None:
         slope = on_data_slope(model.distance, model.encoder, data)
-    states = torch.from_numpy(support_states(data))
-    return replace(model, support=Support(states, float(slope)))
+    states = support_states(data)
+    tube = tube_radius(model.encoder, states)
+    return replace(model, support=Support(torch.from_numpy(states), float(slope), tube))
 
 
 @dataclass(frozen=True)

@@ -3,13 +3,19 @@
 A learned distance is constrained only where the data has transitions; off the data it
 extrapolates, and a policy that maximises the shaped reward finds wherever the extrapolation
 falls. On robosuite Door, SAC parked the gripper 85 cm from the handle, where no demo goes, at
-49% of its start's distance (bench/ROBOSUITE.md). The guard rates a state no better than the
-logged state nearest to it, plus a slope for how far off the data it is:
+49% of its start's distance (bench/ROBOSUITE.md). The guard leaves the distance as it is within
+the data's tube and, outside it, rates a state no better than the logged state nearest to it,
+plus a slope for how far off the data it is:
 
-    D(s) = max(d(s), d(b(s))) + slope * ||n(s) - n(b(s))||
+    D(s) = d(s) + w(r) * max(d(b) - d(s), 0) + slope * max(r - tube, 0),  w(r) = clip(r / tube - 1, 0, 1)
 
-with b(s) the nearest logged state in the encoder's normalised observation space n (the columns
-it ignores left out), so on the data D = d, and off it the way back to the data is downhill.
+with b the logged state nearest to s in the encoder's normalised observation space (the columns
+it ignores left out), r its distance from s, and `tube` the logged states' own spacing (the 90th
+percentile of each one's distance to the nearest other). Within the tube D = d, so the data's
+gradient is kept whole; beyond twice its radius the floor d(b) holds in full and the way back to
+the data is downhill. (A floor applied everywhere, tube 0, makes every logged state a dimple: the
+nearest one's distance is flat over its neighbourhood while the slope rises away from it: on
+four generated mazes steepest descent at rest then reached the goal from 4% of the free space.)
 """
 
 from __future__ import annotations
@@ -30,20 +36,29 @@ from tdrp_cli.errors import OptionError
 MAX_SUPPORT_STATES = 5_000
 
 
+# the quantile of the logged states' spacing (each one's distance to the nearest other) taken as
+# the tube's radius: most of the data lies within it of another logged state
+TUBE_QUANTILE = 90
+
+
 @dataclass(frozen=True)
 class Support:
-    """Logged states (raw observations) and the slope, in distance units per normalised unit,
-    at which a state off them is rated worse than the nearest of them."""
+    """Logged states (raw observations); the tube's radius, in normalised units, within which
+    the distance is left as it is; and the slope, in distance units per normalised unit, at which
+    a state beyond it is rated worse than the nearest logged state."""
 
     states: torch.Tensor  # (N, obs_dim) float32
     slope: float
+    tube: float
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.slope, (int, float)) and np.isfinite(self.slope) and self.slope >= 0):
-            raise OptionError(f"support slope {self.slope!r}: must be a finite number >= 0")
+        for name in ("slope", "tube"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise OptionError(f"support {name} {value!r}: must be a finite number >= 0")
 
     def describe(self) -> dict:
-        return {"states": int(self.states.shape[0]), "slope": float(self.slope)}
+        return {"states": int(self.states.shape[0]), "slope": float(self.slope), "tube": float(self.tube)}
 
 
 def support_states(data: Dataset, limit: int = MAX_SUPPORT_STATES) -> np.ndarray:
@@ -77,6 +92,18 @@ def on_data_slope(distance, encoder: Encoder, data: Dataset) -> float:
     return float(np.median(change[moved] / move[moved])) if moved.any() else 0.0
 
 
+def tube_radius(encoder: Encoder, states: np.ndarray) -> float:
+    """The TUBE_QUANTILE-th percentile of each logged state's distance to the nearest other one
+    (normalised; duplicates count as one state)."""
+    from sklearn.neighbors import NearestNeighbors  # here: its import would cost every command's start-up
+
+    points = np.unique(normalised(encoder, states), axis=0)
+    if len(points) < 2:
+        return 0.0
+    spacing = NearestNeighbors(n_neighbors=2).fit(points).kneighbors(points)[0][:, 1]
+    return float(np.percentile(spacing, TUBE_QUANTILE))
+
+
 def normalised(encoder: Encoder, obs: np.ndarray) -> np.ndarray:
     """The encoder's normalised observations, only the columns it reads."""
     with torch.no_grad():
@@ -93,7 +120,7 @@ class SupportGuard:
 
         states = support.states.float().numpy()
         self.encoder = encoder
-        self.slope = float(support.slope)
+        self.slope, self.tube = float(support.slope), float(support.tube)
         self.index = NearestNeighbors(n_neighbors=1).fit(normalised(encoder, states))
         self.logged = distance(states)
 
@@ -101,4 +128,8 @@ class SupportGuard:
         if len(obs) == 0:
             return distance
         off, nearest = self.index.kneighbors(normalised(self.encoder, obs))
-        return np.maximum(distance, self.logged[nearest[:, 0]]) + self.slope * off[:, 0]
+        off = off[:, 0]
+        # how much of the floor holds: none within the tube, all beyond twice its radius
+        held = np.clip(off / self.tube - 1.0, 0.0, 1.0) if self.tube > 0 else (off > 0).astype(np.float64)
+        floor = np.maximum(self.logged[nearest[:, 0]] - distance, 0.0)
+        return distance + held * floor + self.slope * np.maximum(off - self.tube, 0.0)
