@@ -1,12 +1,14 @@
 """What the support guard (`shape --support`) costs a reward model's distance, side by side.
 
-Per shape of problem (the maze's 8-d observation, Door's 61-d one read whole, and Door's with only
+Per shape of problem (the maze's 8-d observation, Door's 64-d one read whole, and Door's with only
 its 14 object-state columns read, as `--ignore-columns 'robot?_proprio-state*'` leaves it), the
 time of one `RewardModel.distance` call without and with a guard of MAX_SUPPORT_STATES logged
 states, at the batch PPO's wrapper passes (8 envs) and the one SAC's relabelling passes (512: a
 batch of 256 transitions, s and s'). The encoder is the default 256-256-32 MLP with random
-weights and the states are random: the time depends on the shapes alone. Interleaved rounds,
-best of each, this process's CPU time. Runs in `make bench`.
+weights; the logged states are 50 random walks (trajectories: a k-d tree's cost depends on how the
+points lie: on i.i.d. Gaussian points in 14 dimensions it cost 4 times what it costs on walks),
+the queries states near them. Interleaved rounds, best of each, this process's CPU time. Runs
+in `make bench`.
 """
 
 from __future__ import annotations
@@ -19,11 +21,11 @@ import torch
 
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import MAX_SUPPORT_STATES, Support
+from tdrp_cli.reward.support import MAX_SUPPORT_STATES, Support, tube_radius
 
 clock = time.process_time
 # (name, obs dim, columns the encoder reads)
-SHAPES = (("maze", 8, 8), ("Door, whole observation", 61, 61), ("Door, object state", 61, 14))
+SHAPES = (("maze", 8, 8), ("Door, whole observation", 64, 64), ("Door, object state", 64, 14))
 BATCHES = (8, 512)
 
 
@@ -32,9 +34,20 @@ def models(obs_dim: int, read: int, states: int) -> tuple[RewardModel, RewardMod
     torch.manual_seed(0)
     encoder = Encoder(EncoderConfig(obs_dim=obs_dim, ignored=tuple(range(read, obs_dim))))
     plain = RewardModel(encoder, torch.randn(8, encoder.config.out_dim), lam=0.1)
-    logged = torch.randn(states, obs_dim)
-    guarded = RewardModel(encoder, plain.centres, lam=0.1, support=Support(logged, 0.5))
+    logged = torch.from_numpy(walks(states, obs_dim))
+    support = Support(logged, 0.5, tube_radius(encoder, logged.numpy()))
+    guarded = RewardModel(encoder, plain.centres, lam=0.1, support=support)
     return plain, guarded
+
+
+WALKS = 50
+
+
+def walks(states: int, obs_dim: int, seed: int = 0) -> np.ndarray:
+    """`states` states on WALKS random walks of small steps, laid end to end."""
+    rng = np.random.default_rng(seed)
+    steps = 0.05 * rng.standard_normal((WALKS, -(-states // WALKS), obs_dim))
+    return np.cumsum(steps, axis=1).reshape(-1, obs_dim)[:states].astype(np.float32)
 
 
 def per_call(model: RewardModel, obs: np.ndarray, calls: int) -> float:
@@ -55,7 +68,10 @@ def main() -> None:
     for name, obs_dim, read in SHAPES:
         plain, guarded = models(obs_dim, read, args.states)
         for batch in BATCHES:
-            obs = rng.standard_normal((batch, obs_dim)).astype(np.float32)
+            logged = guarded.support.states.numpy()
+            obs = (logged[rng.integers(0, len(logged), batch)] + 0.05 * rng.standard_normal((batch, obs_dim))).astype(
+                np.float32
+            )
             calls = max(2000 // batch, 5)
             best = {"plain": np.inf, "guarded": np.inf}
             for _ in range(args.rounds):

@@ -111,23 +111,36 @@ def normalised(encoder: Encoder, obs: np.ndarray) -> np.ndarray:
     return n[:, encoder.obs_keep.numpy() > 0]
 
 
+# up to this many columns read, a k-d tree finds the nearest logged state; beyond, brute force (as
+# scikit-learn's own rule has it). The tree is queried directly: NearestNeighbors' checks cost about
+# 1 ms a call, more than the 8 states of a PPO step take (bench/bench_reward.py)
+TREE_COLUMNS = 15
+
+
 class SupportGuard:
     """D from d for a batch of states: a nearest-neighbour index over the logged states, their
     distances computed once (the encoder is frozen between reward models)."""
 
     def __init__(self, support: Support, encoder: Encoder, distance) -> None:
-        from sklearn.neighbors import NearestNeighbors  # here: its import would cost every command's start-up
+        from sklearn.neighbors import KDTree, NearestNeighbors  # here: its import costs every command's start-up
 
         states = support.states.float().numpy()
-        self.encoder = encoder
+        points = normalised(encoder, states)
+        # Encoder.normalise in numpy, the ignored columns dropped: torch's dispatch would cost more
+        read = encoder.obs_keep.numpy() > 0
+        self.columns = np.flatnonzero(read)
+        self.mean, self.std = encoder.obs_mean.numpy()[read], encoder.obs_std.numpy()[read]
         self.slope, self.tube = float(support.slope), float(support.tube)
-        self.index = NearestNeighbors(n_neighbors=1).fit(normalised(encoder, states))
+        if points.shape[1] <= TREE_COLUMNS:
+            self.query = KDTree(points).query
+        else:
+            self.query = NearestNeighbors(n_neighbors=1, algorithm="brute").fit(points).kneighbors
         self.logged = distance(states)
 
     def __call__(self, obs: np.ndarray, distance: np.ndarray) -> np.ndarray:
         if len(obs) == 0:
             return distance
-        off, nearest = self.index.kneighbors(normalised(self.encoder, obs))
+        off, nearest = self.query((np.asarray(obs, dtype=np.float32)[:, self.columns] - self.mean) / self.std)
         off = off[:, 0]
         # how much of the floor holds: none within the tube, all beyond twice its radius
         held = np.clip(off / self.tube - 1.0, 0.0, 1.0) if self.tube > 0 else (off > 0).astype(np.float64)
