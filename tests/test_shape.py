@@ -14,7 +14,7 @@ from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import on_data_slope
+from tdrp_cli.reward.support import normaliser, on_data_slope
 from tdrp_cli.reward.wrapper import ShapedReward
 
 
@@ -147,6 +147,7 @@ def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, 
     off[:, data.meta.obs_names.index("observation[0]")] += 0.4
     off[:, [data.meta.obs_names.index(f"observation[{i}]") for i in (2, 3)]] *= -1
     normalised = plain.encoder.normalise(torch.as_tensor(states)).numpy()
+    assert np.array_equal(normaliser(plain.encoder)(states), normalised)  # the guard's numpy copy of it, exact
     gaps = np.linalg.norm(plain.encoder.normalise(torch.as_tensor(off)).numpy()[:, None] - normalised[None], axis=2)
     nearest, gap = gaps.argmin(axis=1), gaps.min(axis=1)
     logged = plain.distance(states)[nearest]

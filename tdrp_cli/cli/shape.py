@@ -31,8 +31,8 @@ def shape_command(
     support: Annotated[
         list[Path] | None,
         typer.Option(
-            help="Logged data (repeatable) whose states guard the distance: no state off them rates better than "
-            "the nearest of them, plus --support-slope per normalised unit off.",
+            help="Logged data (repeatable) whose states guard the distance: beyond their tube no state rates "
+            "better than the nearest of them, plus --support-slope per normalised unit off.",
             show_default=False,
         ),
     ] = None,
@@ -99,7 +99,8 @@ def shape_command(
             f"wrote {output}: lambda {model.lam:.4g} ({model.preset or 'given'}), form {model.form}, "
             f"mode {model.mode}, obs dim {model.obs_dim}, made on {model.env_spec}"
             + (
-                f", guarded by {model.support.states.shape[0]} logged states (slope {model.support.slope:.3g})"
+                f", guarded by {model.support.states.shape[0]} logged states (slope {model.support.slope:.3g}, "
+                f"tube {model.support.tube:.3g})"
                 if model.support
                 else ""
             )

@@ -1,11 +1,11 @@
 """The reward model: r' = R(s,a) - lambda * min_k ||phi(s') - c_k|| (`paper`), or potential-based
 shaping r' = R(s,a) + gamma * Phi(s') - Phi(s), Phi(s) = -lambda * min_k ||phi(s) - c_k||
 (`potential`, Ng et al. 1999). s' is the state the action led to. With a support (the logged
-states, reward/support.py), d is guarded: off the data no state rates better than the nearest
-logged one.
+states, reward/support.py), d is guarded: well off the data no state rates better than the
+nearest logged one.
 
 One `torch.save` of tensors and primitives: the encoder, the centres, lambda, the form, the obs
-dim and env spec it was made for, and the support's states and slope where it has one.
+dim and env spec it was made for, and the support's states, slope and tube where it has one.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ four generated mazes steepest descent at rest then reached the goal from 4% of t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +32,8 @@ from tdrp_cli.errors import OptionError
 
 # the most logged states a guard keeps (evenly strided over the data, every episode's end kept):
 # each distance queries its nearest neighbour, SAC 512 of them per gradient step, and the query's
-# cost grows with the states kept (bench/bench_reward.py: at 20,000, 33 ms per SAC batch on Door's
-# object state, 146 ms on its whole observation, beside a 56 ms gradient step)
+# cost grows with the states kept (on Door's 18,662 demo states: 33 ms per SAC batch on its object
+# state, 146 ms on its whole observation, beside a 56 ms gradient step; bench/bench_reward.py)
 MAX_SUPPORT_STATES = 5_000
 
 
@@ -78,13 +79,13 @@ def on_data_slope(distance, encoder: Encoder, data: Dataset) -> float:
     """The median, over consecutive logged states, of |d(s') - d(s)| / ||n(s') - n(s)||: how much
     the distance changes per normalised unit along the data. Off the data the guard charges as
     much as moving along it earns, so leaving the data never pays."""
-    changes, moves = [], []
+    changes, moves, normalise = [], [], normaliser(encoder)
     for e in range(data.num_episodes):
         states = data.episode_states(e)
         if len(states) < 2:
             continue
         changes.append(np.abs(np.diff(distance(states))))
-        moves.append(np.linalg.norm(np.diff(normalised(encoder, states), axis=0), axis=1))
+        moves.append(np.linalg.norm(np.diff(normalise(states), axis=0), axis=1))
     if not changes:
         raise OptionError(f"{data.shards[0]}: no episode has two states to measure the distance's slope on")
     change, move = np.concatenate(changes), np.concatenate(moves)
@@ -97,18 +98,19 @@ def tube_radius(encoder: Encoder, states: np.ndarray) -> float:
     (normalised; duplicates count as one state)."""
     from sklearn.neighbors import NearestNeighbors  # here: its import would cost every command's start-up
 
-    points = np.unique(normalised(encoder, states), axis=0)
+    points = np.unique(normaliser(encoder)(states), axis=0)
     if len(points) < 2:
         return 0.0
     spacing = NearestNeighbors(n_neighbors=2).fit(points).kneighbors(points)[0][:, 1]
     return float(np.percentile(spacing, TUBE_QUANTILE))
 
 
-def normalised(encoder: Encoder, obs: np.ndarray) -> np.ndarray:
-    """The encoder's normalised observations, only the columns it reads."""
-    with torch.no_grad():
-        n = encoder.normalise(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
-    return n[:, encoder.obs_keep.numpy() > 0]
+def normaliser(encoder: Encoder) -> Callable[[np.ndarray], np.ndarray]:
+    """Encoder.normalise in numpy, only the columns the encoder reads: the same arithmetic, without
+    torch's dispatch, which costs more than it for the few states of a PPO step."""
+    read = encoder.obs_keep.numpy() > 0
+    columns, mean, std = np.flatnonzero(read), encoder.obs_mean.numpy()[read], encoder.obs_std.numpy()[read]
+    return lambda obs: (np.asarray(obs, dtype=np.float32)[:, columns] - mean) / std
 
 
 # up to this many columns read, a k-d tree finds the nearest logged state; beyond, brute force (as
@@ -125,11 +127,8 @@ class SupportGuard:
         from sklearn.neighbors import KDTree, NearestNeighbors  # here: its import costs every command's start-up
 
         states = support.states.float().numpy()
-        points = normalised(encoder, states)
-        # Encoder.normalise in numpy, the ignored columns dropped: torch's dispatch would cost more
-        read = encoder.obs_keep.numpy() > 0
-        self.columns = np.flatnonzero(read)
-        self.mean, self.std = encoder.obs_mean.numpy()[read], encoder.obs_std.numpy()[read]
+        self.normalise = normaliser(encoder)
+        points = self.normalise(states)
         self.slope, self.tube = float(support.slope), float(support.tube)
         if points.shape[1] <= TREE_COLUMNS:
             self.query = KDTree(points).query
@@ -140,7 +139,7 @@ class SupportGuard:
     def __call__(self, obs: np.ndarray, distance: np.ndarray) -> np.ndarray:
         if len(obs) == 0:
             return distance
-        off, nearest = self.query((np.asarray(obs, dtype=np.float32)[:, self.columns] - self.mean) / self.std)
+        off, nearest = self.query(self.normalise(obs))
         off = off[:, 0]
         # how much of the floor holds: none within the tube, all beyond twice its radius
         held = np.clip(off / self.tube - 1.0, 0.0, 1.0) if self.tube > 0 else (off > 0).astype(np.float64)
