@@ -218,7 +218,7 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         preset = task if task in TABLE_2 else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
         models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
-        if any(ENCODER_OF[a.reward][0] == name and a.support for a in arms):
+        if any(a.support and ENCODER_OF[a.reward][0] == name for a in arms):
             models[name + SUPPORTED] = guarded(models[name], data)  # as `shape --support demos.mcap`
     return models
 
