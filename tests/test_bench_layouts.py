@@ -65,3 +65,17 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     (config,) = (tmp_path / "cache").glob("layouts/runs/layout9001-qrl-support-clip-seed0-*/config.json")
     assert json.loads(config.read_text())["reward"]["support"]["states"] > 0
     assert ("qrl-support-clip", 9001) in {(r["arm"], r["layout"]) for r in json.loads(store.read_text())["shaping"]}
+    # a store without distance rows (the distance part not run yet): every layout with runs is still
+    # reported, its distance figures not measured; a store with nothing in it rewrites no report
+    kept = json.loads(store.read_text())
+    store.write_text(json.dumps(kept | {"distance": []}))
+    proc = _bench(tmp_path, "--parts", "report")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = [line for line in (tmp_path / "LAYOUTS.md").read_text().splitlines() if line.startswith("| 900")]
+    assert [row.split("|")[1].strip() for row in table] == ["9001", "9002"]
+    assert all("not measured" in row and "%" in row for row in table), table
+    report = (tmp_path / "LAYOUTS.md").read_text()
+    store.write_text(json.dumps({"distance": [], "shaping": []}))
+    proc = _bench(tmp_path, "--parts", "report")
+    assert proc.returncode != 0 and "nothing to report" in proc.stderr
+    assert (tmp_path / "LAYOUTS.md").read_text() == report
