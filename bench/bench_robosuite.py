@@ -100,13 +100,13 @@ ARMS = (
     # and each parked state is off the demos (4.13 normalised units from the nearest demo state,
     # against 1.17 between demos): guarded by the demos' states (`shape --support`), no state rates
     # better than the nearest demo state, and the object arm's parked states rate at 120-127% of
-    # their start's distance instead of 18-55% (README)
+    # their start's distance instead of 18-55%; its seed 0 opened the door from 37k env steps, the
+    # first reward-model arm to, so it runs every seed (README)
     Arm(
         "sac-model-object-support",
         "SAC, reward model (qrl on the object state, guarded by the demos)",
         "sac",
         "model-object",
-        seeds=1,
         support=True,
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
@@ -249,15 +249,18 @@ def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
     return models.get(ENCODER_OF[arm.reward][0] + (SUPPORTED if arm.support else ""))
 
 
-def runs_part(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, results: Path) -> None:
+def runs_part(
+    root: Path, tasks: list[str], arms: list[Arm], scale: Scale, results: Path, seeds: set[int] | None = None
+) -> None:
     """Every run, seed-major (seed 0 of every arm first), the SAC arms of Door before anything; each
-    finished run goes into the run record beside `results` at once (`_started`)."""
+    finished run goes into the run record beside `results` at once (`_started`). With `seeds`, only
+    those (another process may be running the others: two never share a run)."""
     for task in tasks:
         models = reward_models(root, task, scale, arms)
         most = max(scale.seeds_of(task, arm) for arm in arms)
         for seed in range(most):
             for arm in arms:
-                if seed < scale.seeds_of(task, arm):
+                if seed < scale.seeds_of(task, arm) and (seeds is None or seed in seeds):
                     started = time.perf_counter()
                     run = trained(
                         root,
@@ -549,6 +552,7 @@ def main() -> None:
     parser.add_argument("--tasks", default=",".join(TASKS))
     parser.add_argument("--arms", default=",".join(a.key for a in ARMS), help="Comma-separated arm keys.")
     parser.add_argument("--steps", type=int, default=None, help="Env steps per run.")
+    parser.add_argument("--seeds", default=None, help="Only these seeds, comma-separated (default: every one).")
     parser.add_argument("--out", type=Path, default=cache_root() / "robosuite", help="Cache (bench.lib.cache).")
     parser.add_argument("--results", type=Path, default=BENCH / "ROBOSUITE.md")
     parser.add_argument("--smoke", action="store_true", help="Everything tiny: checks the code paths, not the method.")
@@ -566,7 +570,8 @@ def main() -> None:
     command = "python -m bench.bench_robosuite " + shlex.join(sys.argv[1:])
     parts = set(args.parts.split(","))
     if "runs" in parts:
-        runs_part(args.out, tasks, arms, scale, args.results)
+        seeds = {int(s) for s in args.seeds.split(",")} if args.seeds else None
+        runs_part(args.out, tasks, arms, scale, args.results, seeds)
     if "report" in parts:
         report(args.out, tasks, [known[a.key] for a in ARMS], scale, args.results, command.strip())
 
