@@ -14,11 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from sklearn.neighbors import NearestNeighbors
 
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.reward.model import RewardModel
+from tdrp_cli.reward.support import normaliser
 
 
 @dataclass(frozen=True)
@@ -41,8 +41,8 @@ class Stall:
 
 
 def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        return model.encoder.normalise(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+    """The encoder's normalised observations, the columns it reads (as the reward's support sees them)."""
+    return normaliser(model.encoder)(obs)
 
 
 def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) -> Stall:

@@ -57,11 +57,8 @@ def make_reward_model(
         return model
     data = load_dataset(support)
     names = header.get("data", {}).get("obs_names")
+    check_width(data, model)
     problems = [
-        (
-            data.obs.shape[1] != model.obs_dim,
-            f"{data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}",
-        ),
         (
             names is not None and list(data.meta.obs_names) != list(names),
             f"observation names differ from {encoder_path}'s data's",
@@ -77,13 +74,18 @@ def make_reward_model(
     return guarded(model, data, support_slope)
 
 
-def guarded(model: RewardModel, data: Dataset, slope: float | None = None) -> RewardModel:
-    """`model` with its distance guarded by the states of `data` (the support), at `slope` (None:
-    the unguarded distance's median slope along that data)."""
+def check_width(data: Dataset, model: RewardModel) -> None:
+    """`data` holds observations of the width `model` takes (the file named if not)."""
     if data.obs.shape[1] != model.obs_dim:
         raise OptionError(
             f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}"
         )
+
+
+def guarded(model: RewardModel, data: Dataset, slope: float | None = None) -> RewardModel:
+    """`model` with its distance guarded by the states of `data` (the support), at `slope` (None:
+    the unguarded distance's median slope along that data)."""
+    check_width(data, model)
     if slope is None:
         slope = on_data_slope(model.distance, model.encoder, data)
     states = support_states(data)
@@ -106,10 +108,7 @@ def explain(model: RewardModel, data: Dataset, episodes: int = 5) -> list[Explai
     """Raw and shaped return of the first `episodes` episodes of `data`."""
     if episodes < 1:
         raise OptionError(f"--episodes must be >= 1, got {episodes}")
-    if data.obs.shape[1] != model.obs_dim:
-        raise OptionError(
-            f"{data.shards[0]}: {data.obs.shape[1]}-d observations, the reward model takes {model.obs_dim}"
-        )
+    check_width(data, model)
     out = []
     for e in range(min(episodes, data.num_episodes)):
         states = data.episode_states(e)
