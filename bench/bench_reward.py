@@ -7,8 +7,10 @@ states, at the batch PPO's wrapper passes (8 envs) and the one SAC's relabelling
 batch of 256 transitions, s and s'). The encoder is the default 256-256-32 MLP with random
 weights; the logged states are 50 random walks (trajectories: a k-d tree's cost depends on how the
 points lie: on i.i.d. Gaussian points in 14 dimensions it cost 4 times what it costs on walks),
-the queries states near them. Interleaved rounds, best of each, this process's CPU time. Runs
-in `make bench`.
+the queries states near them. Then the guard's own search for the nearest logged state
+(support.NearestLogged, brute force in one BLAS product) beside scikit-learn's k-d tree, on the
+same points and queries (the guard searched with the tree before, up to 15 columns). Interleaved rounds, best of
+each, this process's CPU time. Runs in `make bench`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import torch
 
 from tdrp_cli.encoder.model import Encoder, EncoderConfig
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import MAX_SUPPORT_STATES, Support, tube_radius
+from tdrp_cli.reward.support import MAX_SUPPORT_STATES, NearestLogged, Support, normaliser, tube_radius
 
 clock = time.process_time
 # (name, obs dim, columns the encoder reads)
@@ -50,11 +52,21 @@ def walks(states: int, obs_dim: int, seed: int = 0) -> np.ndarray:
     return np.cumsum(steps, axis=1).reshape(-1, obs_dim)[:states].astype(np.float32)
 
 
-def per_call(model: RewardModel, obs: np.ndarray, calls: int) -> float:
+def per_call(call, obs: np.ndarray, calls: int) -> float:
     started = clock()
     for _ in range(calls):
-        model.distance(obs)
+        call(obs)
     return (clock() - started) / calls
+
+
+def best_of(calls: dict, obs: np.ndarray, rounds: int) -> dict[str, float]:
+    """Each call's best time per call over interleaved rounds."""
+    repeats = max(2000 // len(obs), 5)
+    best = dict.fromkeys(calls, np.inf)
+    for _ in range(rounds):
+        for name, call in calls.items():
+            best[name] = min(best[name], per_call(call, obs, repeats))
+    return best
 
 
 def main() -> None:
@@ -65,22 +77,31 @@ def main() -> None:
     print(f"reward model distance per call, unguarded and guarded by {args.states:,} logged states (CPU time)")
     print(f"{'observation':28s}{'batch':>6s}{'unguarded':>12s}{'guarded':>12s}{'ratio':>8s}")
     rng = np.random.default_rng(0)
+    searches = []
     for name, obs_dim, read in SHAPES:
         plain, guarded = models(obs_dim, read, args.states)
+        logged = guarded.support.states.numpy()
         for batch in BATCHES:
-            logged = guarded.support.states.numpy()
             obs = (logged[rng.integers(0, len(logged), batch)] + 0.05 * rng.standard_normal((batch, obs_dim))).astype(
                 np.float32
             )
-            calls = max(2000 // batch, 5)
-            best = {"plain": np.inf, "guarded": np.inf}
-            for _ in range(args.rounds):
-                best["plain"] = min(best["plain"], per_call(plain, obs, calls))
-                best["guarded"] = min(best["guarded"], per_call(guarded, obs, calls))
+            best = best_of({"plain": plain.distance, "guarded": guarded.distance}, obs, args.rounds)
             print(
                 f"{name:28s}{batch:6d}{best['plain'] * 1e6:10.0f}us{best['guarded'] * 1e6:10.0f}us"
                 f"{best['guarded'] / best['plain']:7.1f}x"
             )
+            searches.append((name, batch, normaliser(plain.encoder), logged, obs))
+    print("\nnearest logged state per call, the guard's search and scikit-learn's k-d tree (CPU time)")
+    print(f"{'observation':28s}{'batch':>6s}{'guard':>12s}{'k-d tree':>12s}{'ratio':>8s}")
+    from sklearn.neighbors import KDTree
+
+    for name, batch, normalise, logged, obs in searches:
+        points, queries = normalise(logged), normalise(obs)
+        best = best_of({"guard": NearestLogged(points), "tree": KDTree(points).query}, queries, args.rounds)
+        print(
+            f"{name:28s}{batch:6d}{best['guard'] * 1e6:10.0f}us{best['tree'] * 1e6:10.0f}us"
+            f"{best['tree'] / best['guard']:7.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -17,5 +17,5 @@ def test_every_shape_and_batch_is_measured_beside_the_unguarded():
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = [line.split() for line in proc.stdout.splitlines() if line.rstrip().endswith("x")]
-    assert len(rows) == 6, proc.stdout  # three observation shapes, two batches
+    assert len(rows) == 12, proc.stdout  # three observation shapes, two batches; the distance, then the search
     assert all(float(row[-1].rstrip("x")) > 0 for row in rows)

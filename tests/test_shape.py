@@ -14,7 +14,7 @@ from tdrp_cli.data.reader import load_dataset
 from tdrp_cli.envs import make_env
 from tdrp_cli.errors import OptionError
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import normaliser, on_data_slope
+from tdrp_cli.reward.support import QUERY_BLOCK, NearestLogged, normaliser, on_data_slope
 from tdrp_cli.reward.wrapper import ShapedReward
 
 
@@ -159,6 +159,24 @@ def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, 
     far = gap > 2 * tube
     assert far.mean() > 0.5 and np.all(supported[far] >= logged[far] - 1e-6) and np.all(supported >= d - 1e-9)
     assert np.allclose(supported[gap < tube], d[gap < tube])
+
+
+def test_the_guards_nearest_logged_state_is_the_exact_nearest():
+    # logged states on random walks; queries on them, near them and far off, more than one block
+    rng = np.random.default_rng(0)
+    for columns in (2, 14, 64):
+        points = np.cumsum(0.05 * rng.standard_normal((20, 150, columns)), axis=1).reshape(-1, columns)
+        points = points.astype(np.float32)
+        scale = rng.choice([0.0, 0.05, 3.0], (2 * QUERY_BLOCK + 7, 1))
+        noise = scale * rng.standard_normal((len(scale), columns))
+        queries = (points[rng.integers(0, len(points), len(scale))] + noise).astype(np.float32)
+        off, index = NearestLogged(points)(queries)
+        gaps = np.linalg.norm(queries[:, None].astype(np.float64) - points[None], axis=2)
+        # the pick is the nearest but between points within float32's rounding of the query's distance
+        assert np.mean(index == gaps.argmin(axis=1)) > 0.999
+        assert np.allclose(gaps[np.arange(len(queries)), index], gaps.min(axis=1), rtol=0, atol=1e-4)
+        assert np.allclose(off, gaps[np.arange(len(queries)), index], rtol=0, atol=1e-9)  # its exact distance
+        assert np.all(off[scale[:, 0] == 0] < 1e-4)  # a logged state is on the data
 
 
 def test_support_data_must_be_the_encoders_env(shaping_models, tmp_path):

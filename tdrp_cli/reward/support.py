@@ -31,9 +31,10 @@ from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import OptionError
 
 # the most logged states a guard keeps (evenly strided over the data, every episode's end kept):
-# each distance queries its nearest neighbour, SAC 512 of them per gradient step, and the query's
-# cost grows with the states kept (on Door's 18,662 demo states: 33 ms per SAC batch on its object
-# state, 146 ms on its whole observation, beside a 56 ms gradient step; bench/bench_reward.py)
+# each distance searches for its nearest logged state, SAC 512 of them per gradient step, at a cost
+# that grows with the states kept (Door's demos, a batch of 512: 1.4 ms on its object state and
+# 4.1 ms on its whole observation from 5,000 states, 8.4 and 18 ms from all 18,784, beside a
+# gradient step of about 21 ms)
 MAX_SUPPORT_STATES = 5_000
 
 
@@ -113,35 +114,58 @@ def normaliser(encoder: Encoder) -> Callable[[np.ndarray], np.ndarray]:
     return lambda obs: (np.asarray(obs, dtype=np.float32)[:, columns] - mean) / std
 
 
-# up to this many columns read, a k-d tree finds the nearest logged state; beyond, brute force (as
-# scikit-learn's own rule has it). The tree is queried directly: NearestNeighbors' checks cost about
-# 1 ms a call, more than the 8 states of a PPO step take (bench/bench_reward.py)
-TREE_COLUMNS = 15
+# queries per block of the nearest-neighbour search: its (block, states) matrix stays within 20 MB
+# at MAX_SUPPORT_STATES, whatever the batch (`shape --explain` passes a whole dataset)
+QUERY_BLOCK = 1024
+
+
+class NearestLogged:
+    """The logged point nearest to each query, by brute force: one BLAS product per block scores
+    every logged point by q.p - ||p||^2 / 2 (the squared distance's order, negated, less the
+    query's own norm; the norms ride in the product as a last row against a column of ones). At
+    SAC's 512 states a batch on Door's 14 object-state columns, scikit-learn's k-d tree took 8
+    times as long on the demos' states, and its brute force pays about 1 ms of checks a call, more
+    than a PPO step's 8 states cost here (bench/bench_reward.py). The scores are float32, about
+    the points' mean (on Door's demos, uncentred, a query on a logged state picked a neighbour
+    0.0017 away, 1 query in 20,000; centred, every pick was the k-d tree's), and the distance to
+    the point picked is float64."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = np.asarray(points, dtype=np.float64)
+        self.centre = self.points.mean(axis=0) if len(points) else np.zeros(self.points.shape[1])
+        centred = (self.points - self.centre).astype(np.float32)
+        half_norms = 0.5 * np.einsum("ij,ij->i", centred, centred)
+        self.scorer = np.ascontiguousarray(np.vstack([centred.T, -half_norms[None, :]]))
+
+    def __call__(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance to the nearest logged point, its index) per query."""
+        queries = np.asarray(queries, dtype=np.float64)
+        centred = (queries - self.centre).astype(np.float32)
+        ones = np.ones((len(queries), 1), dtype=np.float32)
+        index = np.empty(len(queries), dtype=np.int64)
+        for start in range(0, len(queries), QUERY_BLOCK):
+            chunk = centred[start : start + QUERY_BLOCK]
+            index[start : start + len(chunk)] = (np.hstack([chunk, ones[: len(chunk)]]) @ self.scorer).argmax(axis=1)
+        off = np.linalg.norm(queries - self.points[index], axis=1)
+        return off, index
 
 
 class SupportGuard:
-    """D from d for a batch of states: a nearest-neighbour index over the logged states, their
+    """D from d for a batch of states: the logged states' normalised points to search, their
     distances computed once (the encoder is frozen between reward models)."""
 
     def __init__(self, support: Support, encoder: Encoder, distance) -> None:
-        from sklearn.neighbors import KDTree, NearestNeighbors  # here: its import costs every command's start-up
-
         states = support.states.float().numpy()
         self.normalise = normaliser(encoder)
-        points = self.normalise(states)
+        self.nearest = NearestLogged(self.normalise(states))
         self.slope, self.tube = float(support.slope), float(support.tube)
-        if points.shape[1] <= TREE_COLUMNS:
-            self.query = KDTree(points).query
-        else:
-            self.query = NearestNeighbors(n_neighbors=1, algorithm="brute").fit(points).kneighbors
         self.logged = distance(states)
 
     def __call__(self, obs: np.ndarray, distance: np.ndarray) -> np.ndarray:
         if len(obs) == 0:
             return distance
-        off, nearest = self.query(self.normalise(obs))
-        off = off[:, 0]
+        off, nearest = self.nearest(self.normalise(obs))
         # how much of the floor holds: none within the tube, all beyond twice its radius
         held = np.clip(off / self.tube - 1.0, 0.0, 1.0) if self.tube > 0 else (off > 0).astype(np.float64)
-        floor = np.maximum(self.logged[nearest[:, 0]] - distance, 0.0)
+        floor = np.maximum(self.logged[nearest] - distance, 0.0)
         return distance + held * floor + self.slope * np.maximum(off - self.tube, 0.0)
