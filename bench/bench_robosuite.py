@@ -14,7 +14,7 @@ where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a
   updated online (Algorithm 1), and qrl fitted on the demos beside random play from their starts.
 
 Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
-then the mean), env steps to the first success and to 50%, deterministic evaluation of the best
+then the mean), env steps to the first success, to 50% and to 80% (the target), deterministic evaluation of the best
 and of the final policy, env steps/s and SAC's gradient updates/s. Every demo set, encoder, run
 and evaluation is cached (bench.lib.cache, keyed by its configuration; `$TDRP_BENCH_CACHE` moves
 the cache), so an interrupted bench resumes where it stopped and `--parts report` rewrites the
@@ -33,6 +33,7 @@ anywhere, and Lift and the three smaller tasks after that.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import platform
 import shlex
@@ -301,6 +302,7 @@ class _Started:
     curve: dict
     summary: dict | None
     evaluation: dict | None
+    speed: dict | None = None  # run_speed's
     recorded: bool = False
 
     @property
@@ -310,12 +312,38 @@ class _Started:
 
     def to_record(self) -> dict:
         curve = {k: [float(v) for v in values] for k, values in self.curve.items()}
-        return {"curve": curve, "summary": self.summary, "evaluation": self.evaluation}
+        return {"curve": curve, "summary": self.summary, "evaluation": self.evaluation, "speed": self.speed}
 
     @classmethod
     def from_record(cls, name: str, entry: dict) -> _Started:
         curve = {k: np.asarray(v, dtype=float) for k, v in entry["curve"].items()}
-        return cls(name, curve, entry["summary"], entry["evaluation"], recorded=True)
+        return cls(name, curve, entry["summary"], entry["evaluation"], entry.get("speed"), recorded=True)
+
+
+def run_speed(run: RunDir) -> dict | None:
+    """Env steps/s and gradient updates/s of a run's latest stretch (since it was last started or
+    resumed), from SB3's progress.csv: its `time/` figures restart with every `learn`, so a
+    resumed run's summary seconds cover only the stretch since its resume. Measured from the first
+    row that has trained (SAC's first `learning_starts` steps are random actions and no updates,
+    several times faster). None before SB3 has logged twice."""
+    if not run.progress.is_file():
+        return None
+    with run.progress.open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("time/time_elapsed")]
+    trained = [r for r in rows if float(r.get("train/n_updates") or 0) > 0]
+    rows = trained if len(trained) >= 2 else rows
+    if len(rows) < 2:
+        return None
+    first, last = rows[0], rows[-1]
+    seconds = float(last["time/time_elapsed"]) - float(first["time/time_elapsed"])
+    if seconds <= 0:
+        return None
+    steps = float(last["time/total_timesteps"]) - float(first["time/total_timesteps"])
+    updates = [float(r["train/n_updates"]) for r in (first, last) if r.get("train/n_updates")]
+    return {
+        "env_steps_per_s": steps / seconds,
+        "updates_per_s": (updates[-1] - updates[0]) / seconds if len(updates) == 2 else None,
+    }
 
 
 def run_record_path(results: Path) -> Path:
@@ -349,7 +377,7 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
     if finished is None and (curve is None or not len(curve["timesteps"])):
         return _Started.from_record(name, record[name]) if name in record else None
     evaluation = evaluations(root, task, run, scale) if finished is not None else None
-    started = _Started(name, curve, finished, evaluation)
+    started = _Started(name, curve, finished, evaluation, run_speed(run))
     if name not in record or _Started.from_record(name, record[name]).reached <= started.reached:
         record[name] = started.to_record()
     return started
@@ -357,6 +385,10 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
 
 def _prefix(task: str, arm: Arm, seed: int) -> str:
     return f"{task}-{arm.key}-seed{seed}"
+
+
+# the training success levels whose first env step the report gives: any success, half, the target
+LEVELS = (0, 0.5, 0.8)
 
 
 def first_at(curve: dict, level: float) -> float:
@@ -391,27 +423,25 @@ def task_rows(
         runs = [_started(root, task, arm, s, scale, models, record) for s in range(scale.seeds_of(task, arm))]
         runs = [r for r in runs if r is not None]
         if not runs:
-            lines.append(f"| {arm.label} | " + " | ".join("not run yet" for _ in range(len(marks) + 5)) + " |")
+            lines.append(f"| {arm.label} | " + " | ".join(["not run yet"] * (len(marks) + 2 + len(LEVELS))) + " |")
             continue
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
         data, reached = [r.curve for r in runs], [r.reached for r in runs]
-        summaries = [r.summary for r in runs if r.summary is not None]
         evals = [r.evaluation for r in runs if r.summary is not None]
-        speed = [s["timesteps"] / max(s["seconds"], 1e-9) for s in summaries]
-        sac = scale.sac
-        updates = [  # SAC's gradient steps per second (PPO's updates are not per env step)
-            max(s["timesteps"] - sac.learning_starts, 0) * sac.gradient_steps / sac.train_freq / max(s["seconds"], 1e-9)
-            for s in summaries
-        ]
+        speed = [r.speed["env_steps_per_s"] for r in runs if r.speed]
+        # SAC's gradient steps per second (PPO's updates are not per env step)
+        updates = [r.speed["updates_per_s"] for r in runs if r.speed and r.speed["updates_per_s"] is not None]
         cells = [_rates([at(c, m) for c in data]) if min(reached) >= m else "not reached yet" for m in marks]
-        cells += [_steps([first_at(c, level) for c in data], reached) for level in (0, 0.5)]
+        cells += [_steps([first_at(c, level) for c in data], reached) for level in LEVELS]
         cells += (
             [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]
             if evals
             else ["after the run", "after the run"]
         )
         cells.append(
-            (f"{np.mean(speed):.0f}" + (f" / {np.mean(updates):.0f}" if arm.algo == "sac" else "")) if speed else "-"
+            (f"{np.mean(speed):.0f}" + (f" / {np.mean(updates):.0f}" if arm.algo == "sac" and updates else ""))
+            if speed
+            else "-"
         )
         under_way = [f"{at_ / 1000:.0f}k" for at_ in reached if at_ != float("inf")]
         count = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
@@ -420,10 +450,11 @@ def task_rows(
         status += f"; {lost} from the run record, {'its' if lost == 1 else 'their'} cache lost" if lost else ""
         lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
         curves.append((arm.label, data))
-    head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), "first success", "to 50%", "eval best", "eval final"])
+    levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
+    head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final"])
     table = [
         f"| {task} | {head} | env steps/s / updates/s |",
-        "|---" * (len(marks) + 6) + "|",
+        "|---" * (len(marks) + 3 + len(LEVELS)) + "|",
         *lines,
     ]
     return table, curves

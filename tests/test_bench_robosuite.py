@@ -83,3 +83,20 @@ def test_throughput_smoke_measures_every_column_and_checks_identity():
     trials = [line for line in lines if "lite_physics off" in line or "observables once per step" in line]
     assert len(trials) == 2 and all("bit-identical" in line for line in trials), proc.stdout
     assert any("tdrp collect" in line and "overhead" in line for line in lines), proc.stdout
+
+
+def test_a_runs_speed_is_its_latest_stretch_after_learning_starts(tmp_path):
+    from bench.bench_robosuite import run_speed
+    from tdrp_cli.rl.run_dir import RunDir
+
+    run = RunDir(tmp_path)
+    assert run_speed(run) is None  # nothing logged yet
+    header = "time/fps,time/time_elapsed,time/total_timesteps,train/n_updates,tdrp/success_rate\n"
+    # as SB3's SAC logs: the random steps before learning_starts have no updates and run fast, the
+    # rows after them 40 env steps and 40 updates a second
+    rows = ["900,1,1000,,0.0", "900,3,3000,,0.0", "100,23,4000,700,0.0", "50,123,8000,4700,0.0"]
+    rows.append("45,223,12000,8700,0.1")
+    run.progress.write_text(header + "\n".join(rows) + "\n")
+    assert run_speed(run) == {"env_steps_per_s": 40.0, "updates_per_s": 40.0}
+    run.progress.write_text(header + rows[0] + "\n")
+    assert run_speed(run) is None
