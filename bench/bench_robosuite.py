@@ -410,6 +410,20 @@ def _rates(values: list[float]) -> str:
     return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})" if values else "-"
 
 
+def _rates_at(curves: list[dict], reached: list[float], mark: int) -> str:
+    """Success at `mark` env steps: the mean and each seed's once every seed has reached it; before
+    that each seed's that has, and for the others their last figure and where (no mean: it would
+    mix the two)."""
+    if min(reached) >= mark:
+        return _rates([at(c, mark) for c in curves])
+    if max(reached) < mark:
+        return "not reached yet"
+    return " / ".join(
+        f"{at(c, mark):.0%}" if r >= mark else f"{c['success_rate'][-1]:.0%} at {r / 1000:.0f}k"
+        for c, r in zip(curves, reached, strict=True)
+    )
+
+
 def task_rows(
     root: Path, task: str, arms: list[Arm], scale: Scale, record: dict
 ) -> tuple[list[str], list[tuple[str, list]]]:
@@ -431,7 +445,7 @@ def task_rows(
         speed = [r.speed["env_steps_per_s"] for r in runs if r.speed]
         # SAC's gradient steps per second (PPO's updates are not per env step)
         updates = [r.speed["updates_per_s"] for r in runs if r.speed and r.speed["updates_per_s"] is not None]
-        cells = [_rates([at(c, m) for c in data]) if min(reached) >= m else "not reached yet" for m in marks]
+        cells = [_rates_at(data, reached, m) for m in marks]
         cells += [_steps([first_at(c, level) for c in data], reached) for level in LEVELS]
         cells += (
             [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]

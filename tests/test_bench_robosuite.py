@@ -100,3 +100,19 @@ def test_a_runs_speed_is_its_latest_stretch_after_learning_starts(tmp_path):
     assert run_speed(run) == {"env_steps_per_s": 40.0, "updates_per_s": 40.0}
     run.progress.write_text(header + rows[0] + "\n")
     assert run_speed(run) is None
+
+
+def test_success_at_a_mark_some_seeds_have_not_reached_has_no_mean():
+    import numpy as np
+
+    from bench.bench_robosuite import _rates_at
+
+    def curve(last: int, success: float) -> dict:
+        steps = np.arange(1000, last + 1, 1000, dtype=float)
+        return {"timesteps": steps, "success_rate": np.where(steps >= 50_000, success, 0.0)}
+
+    curves = [curve(72_000, 1.0), curve(120_000, 0.9), curve(110_000, 0.5)]
+    assert _rates_at(curves, [72_000, 120_000, 110_000], 100_000) == "100% at 72k / 90% / 50%"
+    assert _rates_at(curves, [72_000, 120_000, 110_000], 60_000) == "80% (100%/90%/50%)"
+    assert _rates_at(curves, [72_000, 120_000, 110_000], 200_000) == "not reached yet"
+    assert _rates_at(curves, [float("inf"), 120_000, 110_000], 100_000) == "80% (100%/90%/50%)"  # finished: all it will
