@@ -9,8 +9,8 @@ weights; the logged states are 50 random walks (trajectories: a k-d tree's cost 
 points lie: on i.i.d. Gaussian points in 14 dimensions it cost 4 times what it costs on walks),
 the queries states near them. Then the guard's own search for the nearest logged state
 (support.NearestLogged, brute force in one BLAS product) beside scikit-learn's k-d tree, on the
-same points and queries (the guard searched with the tree before, up to 15 columns). Interleaved rounds, best of
-each, this process's CPU time. Runs in `make bench`.
+same points and queries (the guard searched with the tree before, up to 15 columns).
+Interleaved rounds, best of each, this process's CPU time. Runs in `make bench`.
 """
 
 from __future__ import annotations

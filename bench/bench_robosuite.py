@@ -14,8 +14,9 @@ where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a
   updated online (Algorithm 1), and qrl fitted on the demos beside random play from their starts.
 
 Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
-then the mean), env steps to the first success, to 50% and to 80% (the target), deterministic evaluation of the best
-and of the final policy, env steps/s and SAC's gradient updates/s. Every demo set, encoder, run
+then the mean), env steps to the first success, to 50% and to 80% (the target), deterministic
+evaluation of the best and of the final policy, env steps/s and SAC's gradient updates/s (each
+run's latest stretch, from its progress.csv). Every demo set, encoder, run
 and evaluation is cached (bench.lib.cache, keyed by its configuration; `$TDRP_BENCH_CACHE` moves
 the cache), so an interrupted bench resumes where it stopped and `--parts report` rewrites the
 report alone, from whatever has finished. `--smoke` runs everything tiny: it checks the code
