@@ -23,9 +23,11 @@ report alone, from whatever has finished. `--smoke` runs everything tiny: it che
 paths, not the method.
 
 Budget: the arms as listed do not fit the 12 hours of this 2-core machine that the bench was
-given. SAC with one gradient step per env step runs at 30 to 35 env steps/s here (profiled: 31 ms
-per update, 24 ms per env step), so a 300k-step run takes 2.5 to 3 hours and Door's three SAC
-arms at 3 seeds alone would take 25. The seed loop is outermost (seed 0 of every arm, then seed
+given. SAC with one gradient step per env step ran at about 40 env steps/s per run with two runs
+sharing the 2 cores (28 to 31 over runs that shared them with a third run and the tests; the
+guarded reward model's share of a step is small since its nearest-neighbour search went to one
+BLAS product), so a 300k-step run takes 2 to 3 hours and Door's three SAC arms at 3 seeds alone
+would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (50 minutes each); a second and third seed only for an arm whose first seed gets
 anywhere, and Lift and the three smaller tasks after that.
