@@ -307,6 +307,7 @@ class _Started:
     evaluation: dict | None
     speed: dict | None = None  # run_speed's
     recorded: bool = False
+    renamed: bool = False  # recorded under another name of the same arm and seed (`_recorded_as`)
 
     @property
     def reached(self) -> float:
@@ -318,9 +319,9 @@ class _Started:
         return {"curve": curve, "summary": self.summary, "evaluation": self.evaluation, "speed": self.speed}
 
     @classmethod
-    def from_record(cls, name: str, entry: dict) -> _Started:
+    def from_record(cls, name: str, entry: dict, renamed: bool = False) -> _Started:
         curve = {k: np.asarray(v, dtype=float) for k, v in entry["curve"].items()}
-        return cls(name, curve, entry["summary"], entry["evaluation"], entry.get("speed"), recorded=True)
+        return cls(name, curve, entry["summary"], entry["evaluation"], entry.get("speed"), True, renamed)
 
 
 def run_speed(run: RunDir) -> dict | None:
@@ -378,7 +379,9 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
     finished = None if summary.get("interrupted", False) else summary
     curve = run.read_curve() if run.curve.is_file() else None
     if finished is None and (curve is None or not len(curve["timesteps"])):
-        return _Started.from_record(name, record[name]) if name in record else None
+        if name in record:
+            return _Started.from_record(name, record[name])
+        return _recorded_as(record, _prefix(task, arm, seed))
     evaluation = evaluations(root, task, run, scale) if finished is not None else None
     started = _Started(name, curve, finished, evaluation, run_speed(run))
     if name not in record or _Started.from_record(name, record[name]).reached <= started.reached:
@@ -388,6 +391,29 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
 
 def _prefix(task: str, arm: Arm, seed: int) -> str:
     return f"{task}-{arm.key}-seed{seed}"
+
+
+def _named(prefix: str, name: str) -> bool:
+    """Whether `name` is a run of `prefix` (its arm and seed), whatever its digest."""
+    return name.startswith(prefix + "-") and "-" not in name[len(prefix) + 1 :]
+
+
+def _recorded_as(record: dict, prefix: str) -> _Started | None:
+    """The furthest run the record has of this arm and seed under another name, or None. A run's
+    name digests its reward model, and a reward model its demos: demos recorded on another CPU
+    differ in their last bits (MuJoCo is not bit-identical across CPUs), so the same recipe gets
+    another name there, and a run measured on the old machine would drop out of the report."""
+    found = [_Started.from_record(n, e, renamed=True) for n, e in record.items() if _named(prefix, n)]
+    return max(found, key=lambda r: r.reached, default=None)
+
+
+def has_begun(root: Path, task: str, arm: Arm, scale: Scale, record: dict) -> bool:
+    """Whether any seed of `arm` has a run in the cache or the run record, under any name: the
+    report builds the reward models of those arms alone (an encoder no run used costs minutes to
+    hours to fit, on data it may first have to collect)."""
+    names = [p.name for p in (root / "runs").glob(f"{task}-{arm.key}-seed*")] + list(record)
+    prefixes = [_prefix(task, arm, s) for s in range(scale.seeds_of(task, arm))]
+    return any(_named(p, n) for p in prefixes for n in names)
 
 
 # the training success levels whose first env step the report gives: any success, half, the target
@@ -432,13 +458,16 @@ def task_rows(
 ) -> tuple[list[str], list[tuple[str, list]]]:
     """The report's table rows of one task, and the curves of each arm for its figure (`_started`
     reads and fills the run record)."""
-    models = reward_models(root, task, scale, arms)
+    begun = [a for a in arms if has_begun(root, task, a, scale, record)]
+    models = reward_models(root, task, scale, begun)
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
     for arm in (a for a in arms if scale.seeds_of(task, a)):
-        runs = [_started(root, task, arm, s, scale, models, record) for s in range(scale.seeds_of(task, arm))]
-        runs = [r for r in runs if r is not None]
+        seeds = range(scale.seeds_of(task, arm)) if arm in begun else []
+        runs = [(s, _started(root, task, arm, s, scale, models, record)) for s in seeds]
+        renamed = [s for s, r in runs if r is not None and r.renamed]
+        runs = [r for _, r in runs if r is not None]
         if not runs:
             lines.append(f"| {arm.label} | " + " | ".join(["not run yet"] * (len(marks) + 2 + len(LEVELS))) + " |")
             continue
@@ -465,6 +494,9 @@ def task_rows(
         status = f"; under way, at {', '.join(under_way)}" if under_way else ""
         lost = sum(r.recorded for r in runs)
         status += f"; {lost} from the run record, {'its' if lost == 1 else 'their'} cache lost" if lost else ""
+        if renamed:
+            which = ", ".join(map(str, renamed))
+            status += f" (seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name)"
         lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
         curves.append((arm.label, data))
     levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
@@ -567,7 +599,10 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "step, 256-256), PPO preset `paper` (Table 3, 8 envs); horizon 500; success over the last 100 training "
         f"episodes; evaluation: {scale.eval_episodes} deterministic episodes of the best and of the final policy; "
         f"each seed's figure in brackets. Play: {scale.play_episodes} random-action episodes from the first demos' "
-        "own starts (the demos' seed, so the same object placements and joints).",
+        "own starts (the demos' seed, so the same object placements and joints). A seed \"under an earlier "
+        'name" comes from the run record under another cache key of the same arm and seed: its reward model '
+        "fitted on demos recorded on another machine (MuJoCo is not bit-identical across CPUs) or by an older "
+        "version of the fit's config.",
         "",
     ]
     record = read_run_record(out)
@@ -581,7 +616,7 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
             text += [*table, "", f"![{task}](results/{png.name})", ""]
         else:
             text += [*table, ""]
-        found = stalls(root, task, arms, scale)
+        found = stalls(root, task, [a for a in arms if has_begun(root, task, a, scale, record)], scale)
         if found:
             picture = png.with_name(f"robosuite-{task.lower()}-stall.png")
             stall_figure(f"robosuite {task}: the reward model's distance along the policies' episodes", found, picture)

@@ -34,6 +34,9 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         "PPO (Table 3), sparse reward (1 seed)",
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
+    # and their reward models not built: the paper's loss fits an encoder no run asked for
+    encoders = {p.name.split("-")[1] for p in (tmp_path / "cache" / "robosuite" / "encoders").glob("*.pt")}
+    assert encoders == {"qrl"}, encoders  # qrl, qrl-play and qrl-object
     assert (tmp_path / "results" / "robosuite-door.png").read_bytes()[:4] == b"\x89PNG"
     # where the reward-model arm's policy ends, in its distance and off the demos, and its picture
     for model in ("qrl", "qrl on demos and random play", "qrl on the object state, guarded by the demos"):
@@ -62,14 +65,21 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
 
     # the runs' cache lost (a new machine): the report keeps every run's figures from the run record,
-    # the dense run's as it finished, not as it was cut (the record keeps the furthest)
+    # the dense run's as it finished, not as it was cut (the record keeps the furthest); a run
+    # recorded under another name of its arm and seed (its reward model keyed otherwise) is kept too
     shutil.rmtree(tmp_path / "cache" / "robosuite" / "runs")
+    record_path = tmp_path / "results" / "robosuite-runs.json"
+    record = json.loads(record_path.read_text())
+    (dense,) = [name for name in record if name.startswith("Door-sac-dense-seed0-")]
+    record["Door-sac-dense-seed0-0123456789ab"] = record.pop(dense)
+    record_path.write_text(json.dumps(record))
     fresh = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     lines = results.read_text().splitlines()
     after = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ") and "seed" in line}
     for label, line in rows_before.items():
-        kept = after[label[:-1] + "; 1 from the run record, its cache lost)"]
+        renamed = " (seed 0 under an earlier name)" if "dense" in label else ""
+        kept = after[label[:-1] + "; 1 from the run record, its cache lost" + renamed + ")"]
         assert kept.split("|")[2:] == line.split("|")[2:], (line, kept)
 
 

@@ -14,11 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.neighbors import NearestNeighbors
 
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.reward.support import normaliser
+from tdrp_cli.reward.support import NearestLogged, normaliser
 
 
 @dataclass(frozen=True)
@@ -47,12 +46,12 @@ def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
 
 def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) -> Stall:
     """`episodes` (a policy's) seen by `model` and measured against every state of `demos`."""
-    nearest = NearestNeighbors(n_neighbors=1).fit(_normalised(model, demos.obs))
+    nearest = NearestLogged(_normalised(model, demos.obs))  # the reward's support guard's search
     distance, off = [], []
     for e in range(episodes.num_episodes):
         obs = episodes.obs[episodes.episode_slice(e)]
         distance.append(model.distance(obs))
-        off.append(nearest.kneighbors(_normalised(model, obs))[0][:, 0])
+        off.append(nearest(_normalised(model, obs))[0])
     return Stall(label, distance, off, [bool(s) for s in episodes.episode_success])
 
 
@@ -62,10 +61,10 @@ def demos_stall(model: RewardModel, demos: Dataset, count: int = 3) -> Stall:
     episode_of_step = np.repeat(np.arange(demos.num_episodes), demos.episode_lengths)
     distance, off = [], []
     for e in chosen:
-        others = NearestNeighbors(n_neighbors=1).fit(_normalised(model, demos.obs[episode_of_step != e]))
+        others = NearestLogged(_normalised(model, demos.obs[episode_of_step != e]))
         obs = demos.obs[demos.episode_slice(e)]
         distance.append(model.distance(obs))
-        off.append(others.kneighbors(_normalised(model, obs))[0][:, 0])
+        off.append(others(_normalised(model, obs))[0])
     return Stall("expert demos (each against the others)", distance, off, [True] * len(chosen))
 
 
