@@ -30,6 +30,17 @@ def test_paper_tasks_build_with_the_contract(task, obs_dim, action_dim):
     assert truncated and not terminated  # the horizon is a time-out, not a terminal state
 
 
+def test_each_column_names_the_observable_robosuite_concatenated_there():
+    env = make_env("robosuite:Door?max_steps=3")
+    obs, _ = env.reset(seed=1)
+    sources = env.get_wrapper_attr("column_sources")
+    assert len(sources) == len(obs)
+    assert sources[46 + 14 : 48 + 14] == ["robot0_gripper_qpos"] * 2  # after the 14 object columns
+    observed = env.get_wrapper_attr("robosuite_env")._get_observations()
+    runs = [name for k, name in enumerate(sources) if k == 0 or sources[k - 1] != name]
+    assert np.allclose(np.concatenate([np.ravel(observed[name]) for name in runs]), obs, atol=1e-6)
+
+
 def test_reset_seed_reproduces_the_scene():
     env = make_env("robosuite:Lift?max_steps=5")
     first, _ = env.reset(seed=7)

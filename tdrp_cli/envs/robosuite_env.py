@@ -92,6 +92,11 @@ class RobosuiteAdapter(gym.Wrapper):
         self.metadata = {"render_modes": []}
 
     @property
+    def column_sources(self) -> list[str]:
+        """The observable behind each column of the flat observation (`column_sources`)."""
+        return column_sources(self.robosuite_env, self.env.keys)
+
+    @property
     def unwrapped(self) -> gym.Env:
         """The `GymWrapper`: robosuite's `Wrapper.unwrapped` would hand gymnasium a non-gym env."""
         return self.env
@@ -134,6 +139,23 @@ def flat_obs_names(robosuite_env: Any, keys: list[str]) -> list[str]:
     """`key[i]` per flat dim, in the order `GymWrapper._flatten_obs` concatenates."""
     sizes = observable_sizes(robosuite_env)
     return [f"{key}[{i}]" for key in keys if key in sizes for i in range(sizes[key])]
+
+
+def column_sources(robosuite_env: Any, keys: list[str]) -> list[str]:
+    """The single observable behind each flat dim (`flat_obs_names`' order): a modality such as
+    `robot0_proprio-state` concatenates its enabled, active observables in registration order
+    (robosuite's `_get_observations`), so `robot0_proprio-state[46]` is `robot0_gripper_qpos`'s
+    first dim on a Panda. Lets a caller choose columns by what they mean."""
+    sizes = observable_sizes(robosuite_env)
+    members: dict[str, list[str]] = {}
+    for name, observable in robosuite_env._observables.items():
+        if observable.is_enabled() and observable.is_active():
+            members.setdefault(f"{observable.modality}-state", []).append(name)
+    sources = []
+    for key in (k for k in keys if k in sizes):
+        for name in members.get(key, [key]):
+            sources += [name] * sizes[name]
+    return sources
 
 
 def _obs_keys(spec: EnvSpec) -> list[str] | None:
