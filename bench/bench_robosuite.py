@@ -57,8 +57,8 @@ from bench.lib.curves import at, on_grid  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
-from tdrp_cli.encoder.fit import FitConfig, matching_columns  # noqa: E402
-from tdrp_cli.envs import make_env, parse_env_spec  # noqa: E402
+from tdrp_cli.encoder.fit import FitConfig, named_columns  # noqa: E402
+from tdrp_cli.envs import parse_env_spec  # noqa: E402
 from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
@@ -205,38 +205,16 @@ def play_of(root: Path, task: str, scale: Scale) -> Path:
     return collected(root, f"{task}-play", demo_env(task, scale), "random", scale.play_episodes, seed=DEMO_SEED)
 
 
-# the robot's own observables a gripper-aware encoder reads beside the object state: how far the
-# fingers are open (2 columns per arm; robot0_proprio-state[46:48] on a Panda)
-GRIPPER = ("robot0_gripper_qpos", "robot1_gripper_qpos")
-
 # the encoder behind each reward-model arm: (cache name, method, fitted on random play too, the
-# robot's own observables it reads: None all of them, () none, else those alone)
+# columns it ignores: `fit-encoder --ignore-columns` entries)
 ENCODER_OF = {
-    "model": ("qrl", "qrl", False, None),
-    "model-tdrp": ("tdrp", "tdrp", False, None),
-    "model-play": ("qrl-play", "qrl", True, None),
-    "model-object": ("qrl-object", "qrl", False, ()),
-    "model-object-grip": ("qrl-object-grip", "qrl", False, GRIPPER),
+    "model": ("qrl", "qrl", False, ()),
+    "model-tdrp": ("tdrp", "tdrp", False, ()),
+    "model-play": ("qrl-play", "qrl", True, ()),
+    "model-object": ("qrl-object", "qrl", False, (ROBOT_STATE,)),
+    # the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
+    "model-object-grip": ("qrl-object-grip", "qrl", False, ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")),
 }
-
-
-def ignored_columns(task: str, scale: Scale, names: list[str], robot: tuple[str, ...] | None) -> tuple[str, ...]:
-    """The columns of `names` (the data's) an encoder leaves out (`fit-encoder --ignore-columns`):
-    the robot's own state, but for the observables `robot` keeps (which the task's env says
-    lie where)."""
-    if robot is None:
-        return ()
-    own = matching_columns(names, (ROBOT_STATE,))
-    if not robot:
-        return tuple(names[i] for i in own)
-    env = make_env(env_of(task, scale))
-    try:
-        sources = env.get_wrapper_attr("column_sources")
-        if env.get_wrapper_attr("obs_names") != names:
-            raise ValueError(f"{task}: the data's columns are not its env's ({len(names)} against {len(sources)})")
-    finally:
-        env.close()
-    return tuple(names[i] for i in own if sources[i] not in robot)
 
 
 def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[str, RewardModel]:
@@ -249,9 +227,10 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
     data = load_dataset(demos_of(root, task, scale))
     models = {}
     names = list(data.meta.obs_names)
-    for name, method, with_play, robot in encoders:
+    for name, method, with_play, ignored in encoders:
         fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
-        columns = ignored_columns(task, scale, names, robot)  # the cache keys the names
+        # the cache keys the columns' names, as they were keyed before entries could name observables
+        columns = tuple(names[i] for i in named_columns(data, FitConfig(ignore_columns=ignored)))
         config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_columns=columns)
         encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)
         goals = make_goals(encoder, data)  # the demos' successes and starts, as `tdrp goals demos.mcap`

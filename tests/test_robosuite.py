@@ -41,6 +41,38 @@ def test_each_column_names_the_observable_robosuite_concatenated_there():
     assert np.allclose(np.concatenate([np.ravel(observed[name]) for name in runs]), obs, atol=1e-6)
 
 
+def test_fit_encoder_ignores_columns_by_the_observable_behind_them(tmp_path):
+    """robosuite's flat observation concatenates observables into `robot0_proprio-state[i]`:
+    `--ignore-columns` may name them (`robot?_joint*`), so "the object state and the gripper's
+    opening" needs no column indices."""
+    data = tmp_path / "door.mcap"
+    assert run_tdrp("collect", "robosuite:Door?max_steps=20", "--episodes", "2", "-o", data).code == 0
+    fit = [
+        "fit-encoder",
+        data,
+        "--method",
+        "tdrp",
+        "--epochs",
+        "1",
+        "--hidden",
+        "16",
+        "--dim",
+        "4",
+        "--step",
+        "2",
+        "--json",
+    ]
+    kept = run_tdrp(*fit, "-o", tmp_path / "grip.pt", "--ignore-columns", "robot?_joint*,robot?_eef*,*gripper_qvel")
+    assert kept.code == 0, kept.stderr
+    names = load_dataset(data).meta.obs_names
+    read = [n for n in names if n not in kept.json()["ignored_columns"]]
+    assert read == names[:14] + ["robot0_proprio-state[46]", "robot0_proprio-state[47]"]  # object state, fingers
+    unknown = run_tdrp(*fit, "-o", tmp_path / "bad.pt", "--ignore-columns", "robot0_wrist*")
+    assert unknown.code == 2 and "robot0_wrist* not among" in unknown.error_line()
+    assert "or an observable: " in unknown.error_line() and "robot0_gripper_qpos" in unknown.error_line()
+    assert not (tmp_path / "bad.pt").exists()
+
+
 def test_reset_seed_reproduces_the_scene():
     env = make_env("robosuite:Lift?max_steps=5")
     first, _ = env.reset(seed=7)

@@ -247,30 +247,52 @@ class FitResult:
 
 
 def named_columns(data: Dataset, config: FitConfig) -> tuple[int, ...]:
-    """The indices of the observation columns `--ignore-columns` names (`matching_columns`)."""
-    return matching_columns(list(data.meta.obs_names), config.ignore_columns)
+    """The indices of the observation columns `--ignore-columns` names (`matching_columns`); an
+    entry may name the observables of the env that recorded the data (robosuite's), which is built
+    only if some entry names no column."""
+    names = list(data.meta.obs_names)
+
+    def sources() -> list[str] | None:
+        from tdrp_cli.envs import observable_columns  # here: building an env costs seconds, asked once
+
+        found = observable_columns(data.meta.env_spec) or {}
+        return [found[n] for n in names] if all(n in found for n in names) else None
+
+    return matching_columns(names, config.ignore_columns, sources)
 
 
-def matching_columns(names: list[str], entries: tuple[str, ...]) -> tuple[int, ...]:
-    """The indices, in column order, of the columns `entries` name: each a column's name, or else a
-    pattern in which `*` stands for any characters and `?` for one, all else literal (names hold
-    brackets: `robot0_proprio-state*` is every column of the robot's own state). An entry that
-    names nothing is an error."""
+def _matcher(entry: str) -> Callable[[str], bool]:
+    """A column's name, or a pattern in which `*` stands for any characters and `?` for one, all
+    else literal (names hold brackets)."""
+    if "*" not in entry and "?" not in entry:
+        return entry.__eq__
+    return re.compile(re.escape(entry).replace(r"\*", ".*").replace(r"\?", ".")).fullmatch
+
+
+def matching_columns(
+    names: list[str], entries: tuple[str, ...], sources: Callable[[], list[str] | None] | None = None
+) -> tuple[int, ...]:
+    """The indices, in column order, of the columns `entries` name: each a column's name or a
+    pattern of names (`_matcher`: `robot0_proprio-state*` is every column of the robot's own
+    state), or else, where `sources` gives the observable behind each column, an observable's name
+    or a pattern of them (`robot?_joint*`: every joint observable, inside the concatenated robot
+    state). An entry that names nothing is an error."""
     chosen: set[int] = set()
     unknown = []
+    observables: list[str] | None = None
     for entry in entries:
-        if entry in names:
-            chosen.add(names.index(entry))
-            continue
-        matched = set()
-        if "*" in entry or "?" in entry:
-            pattern = re.compile(re.escape(entry).replace(r"\*", ".*").replace(r"\?", "."))
-            matched = {i for i, name in enumerate(names) if pattern.fullmatch(name)}
+        match = _matcher(entry)
+        matched = {i for i, name in enumerate(names) if match(name)}
+        if not matched and sources is not None:
+            observables = sources() if observables is None else observables
+            matched = {i for i, source in enumerate(observables or []) if match(source)}
         if not matched:
             unknown.append(entry)
         chosen |= matched
     if unknown:
-        raise OptionError(f"--ignore-columns: {', '.join(unknown)} not among the data's columns ({', '.join(names)})")
+        valid = ", ".join(names)
+        valid += f"; or an observable: {', '.join(dict.fromkeys(observables))}" if observables else ""
+        raise OptionError(f"--ignore-columns: {', '.join(unknown)} not among the data's columns ({valid})")
     return tuple(sorted(chosen))
 
 

@@ -12,7 +12,7 @@ from tdrp_cli.errors import EnvSpecError
 
 COMMON_OPTIONS = ("distractors", "max_steps")
 
-__all__ = ["SPEC_HELP", "EnvSpec", "TdrpEnv", "make_env", "make_expert", "parse_env_spec"]
+__all__ = ["SPEC_HELP", "EnvSpec", "TdrpEnv", "make_env", "make_expert", "observable_columns", "parse_env_spec"]
 
 
 class TdrpEnv(gym.Wrapper):
@@ -67,6 +67,25 @@ def make_env(spec: EnvSpec | str) -> TdrpEnv:
     if distractors:
         env = Distractors(env, distractors)
     return TdrpEnv(env, spec, control_dt, max_steps)
+
+
+def observable_columns(spec: EnvSpec | str) -> dict[str, str] | None:
+    """The observable behind each observation column of the env a spec names (column name ->
+    observable, `robot0_proprio-state[46]` -> `robot0_gripper_qpos`), for an env whose flat
+    observation concatenates named observables (robosuite); None for the others, or when the env
+    cannot be built here."""
+    if isinstance(spec, str):
+        spec = parse_env_spec(spec)
+    if spec.family != "robosuite":
+        return None
+    try:
+        env = make_env(spec)
+    except EnvSpecError:
+        return None
+    try:
+        return dict(zip(env.obs_names, env.get_wrapper_attr("column_sources"), strict=True))
+    finally:
+        env.close()
 
 
 def make_expert(env: TdrpEnv):
