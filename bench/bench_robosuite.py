@@ -560,25 +560,29 @@ def stall_policy(run: RunDir) -> tuple[Path, str] | None:
 
 
 def stalls(root: Path, task: str, arms: list[Arm], scale: Scale) -> list[Stall]:
-    """Seed 0 of every reward-model arm that has a policy, rolled out (cached) and seen by its reward
-    model (an online arm's newest one), after the demos; [] when no such arm has begun."""
+    """The first seed of every reward-model arm that has a policy in the cache (seed 0 unless the
+    cache lost it), rolled out (cached) and seen by its reward model (an online arm's newest one),
+    after the demos; [] when no such arm has one."""
     models = reward_models(root, task, scale, arms)
     found = []
-    for arm in (a for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)):
-        model = arm_reward(models, arm)
-        run, _ = run_entry(root, _prefix(task, arm, 0), model, **run_config(task, arm, 0, scale, root))
-        policy = stall_policy(run) if run.path.is_dir() else None
+    for arm in (a for a in arms if a.reward in ENCODER_OF):
+        model, policy = arm_reward(models, arm), None
+        for seed in range(scale.seeds_of(task, arm)):
+            run, _ = run_entry(root, _prefix(task, arm, seed), model, **run_config(task, arm, seed, scale, root))
+            policy = stall_policy(run) if run.path.is_dir() else None
+            if policy is not None:
+                break
         if policy is None:
             continue
         if arm.online and run.online_reward.is_file():
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
-        found.append((arm, model, policy[1], load_dataset(episodes)))
+        found.append((f"{arm.label}, seed {seed}, {policy[1]}", model, load_dataset(episodes)))
     if not found:
         return []
     demos = load_dataset(demos_of(root, task, scale))
     lines = [demos_stall(found[0][1], demos, STALL_EPISODES)]
-    return lines + [stall_of(f"{arm.label}, seed 0, {what}", model, demos, data) for arm, model, what, data in found]
+    return lines + [stall_of(label, model, demos, data) for label, model, data in found]
 
 
 def stall_lines(found: list[Stall]) -> list[str]:
