@@ -415,9 +415,10 @@ def _named(prefix: str, name: str) -> bool:
 
 def _recorded_as(record: dict, prefix: str) -> _Started | None:
     """The furthest run the record has of this arm and seed under another name, or None. A run's
-    name digests its reward model, and a reward model its demos: demos recorded on another CPU
-    differ in their last bits (MuJoCo is not bit-identical across CPUs), so the same recipe gets
-    another name there, and a run measured on the old machine would drop out of the report."""
+    name digests its reward model, and a reward model its demos and its fit's config: demos
+    recorded on another CPU differ in their last bits (MuJoCo is not bit-identical across CPUs),
+    and a config field added later changes the digest, so the same recipe gets another name, and a
+    run measured under the old one would drop out of the report."""
     found = [_Started.from_record(n, e, renamed=True) for n, e in record.items() if _named(prefix, n)]
     return max(found, key=lambda r: r.reached, default=None)
 
