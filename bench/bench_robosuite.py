@@ -485,7 +485,7 @@ def task_rows(
         renamed = [s for s, r in runs if r is not None and r.renamed]
         runs = [r for _, r in runs if r is not None]
         if not runs:
-            lines.append(f"| {arm.label} | " + " | ".join(["not run yet"] * (len(marks) + 2 + len(LEVELS))) + " |")
+            lines.append(f"| {arm.label} | " + " | ".join(["not run yet"] * (len(marks) + 3 + len(LEVELS))) + " |")
             continue
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
         data, reached = [r.curve for r in runs], [r.reached for r in runs]
@@ -512,7 +512,7 @@ def task_rows(
         status += f"; {lost} from the run record, {'its' if lost == 1 else 'their'} cache lost" if lost else ""
         if renamed:
             which = ", ".join(map(str, renamed))
-            status += f" (seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name)"
+            status += f", seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name"
         lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
         curves.append((arm.label, data))
     levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]

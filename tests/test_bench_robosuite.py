@@ -34,6 +34,8 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         "PPO (Table 3), sparse reward (1 seed)",
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
+    widths = {line.count("|") for line in text.splitlines() if line.startswith("| ")}
+    assert len(widths) == 1, widths  # every row as wide as the header, the arms not run too
     # and their reward models not built: the paper's loss fits an encoder no run asked for
     encoders = {p.name.split("-")[1] for p in (tmp_path / "cache" / "robosuite" / "encoders").glob("*.pt")}
     assert encoders == {"qrl"}, encoders  # qrl, qrl-play and qrl-object
@@ -78,7 +80,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     lines = results.read_text().splitlines()
     after = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ") and "seed" in line}
     for label, line in rows_before.items():
-        renamed = " (seed 0 under an earlier name)" if "dense" in label else ""
+        renamed = ", seed 0 under an earlier name" if "dense" in label else ""
         kept = after[label[:-1] + "; 1 from the run record, its cache lost" + renamed + ")"]
         assert kept.split("|")[2:] == line.split("|")[2:], (line, kept)
 
