@@ -526,23 +526,30 @@ def task_rows(
 
 
 def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label, data in curves:
-        grid, ys = on_grid(data, scale.steps_of(task))
-        ys[grid[None, :] > np.array([c["timesteps"][-1] for c in data])[:, None]] = np.nan  # a run under way ends
-        alive = ~np.isnan(ys).all(axis=0)
-        grid, ys = grid[alive], ys[:, alive]
-        ax.plot(grid, np.nanmean(ys, 0), label=f"{label} ({len(data)})")
-        if len(data) > 1:
-            ax.fill_between(grid, np.nanmin(ys, 0), np.nanmax(ys, 0), alpha=0.15)
+    """Each seed's curve, thin, to where it has reached (a dot where a run stopped short of the
+    budget), and each arm's mean over its seeds, thick, only where every seed has reached: a mean
+    over the seeds still running would fall when a seed stopped at 100% leaves it."""
+    fig, ax = plt.subplots(figsize=(7, 4.2 + 0.16 * len(curves)))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    steps = scale.steps_of(task)
+    for k, (label, data) in enumerate(curves):
+        colour = colours[k % len(colours)]
+        for curve in data:
+            ax.plot(curve["timesteps"], curve["success_rate"], color=colour, lw=0.8, alpha=0.55)
+            if curve["timesteps"][-1] < steps:
+                ax.plot(curve["timesteps"][-1], curve["success_rate"][-1], "o", color=colour, ms=3)
+        grid, ys = on_grid(data, steps)
+        shared = grid <= min(c["timesteps"][-1] for c in data)
+        ax.plot(grid[shared], ys[:, shared].mean(0), color=colour, lw=2, label=f"{label} ({len(data)})")
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (last 100 training episodes)")
     ax.set_title(
-        f"robosuite {task}: sparse reward, reward model, hand-written dense reward\n(band: min to max over seeds)",
+        f"robosuite {task}: sparse reward, reward model, hand-written dense reward\n(thin: each seed, a dot where "
+        "it stopped; thick: the mean, where every seed has reached)",
         fontsize=10,
     )
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: the curves fill the axes
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
