@@ -47,21 +47,8 @@ def test_fit_encoder_ignores_columns_by_the_observable_behind_them(tmp_path):
     opening" needs no column indices."""
     data = tmp_path / "door.mcap"
     assert run_tdrp("collect", "robosuite:Door?max_steps=20", "--episodes", "2", "-o", data).code == 0
-    fit = [
-        "fit-encoder",
-        data,
-        "--method",
-        "tdrp",
-        "--epochs",
-        "1",
-        "--hidden",
-        "16",
-        "--dim",
-        "4",
-        "--step",
-        "2",
-        "--json",
-    ]
+    tiny = ("--method", "tdrp", "--epochs", "1", "--hidden", "16", "--dim", "4", "--step", "2")
+    fit = ["fit-encoder", data, "--json", *tiny]
     kept = run_tdrp(*fit, "-o", tmp_path / "grip.pt", "--ignore-columns", "robot?_joint*,robot?_eef*,*gripper_qvel")
     assert kept.code == 0, kept.stderr
     names = load_dataset(data).meta.obs_names

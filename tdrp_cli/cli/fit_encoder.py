@@ -85,8 +85,9 @@ def fit_encoder_command(
         str,
         typer.Option(
             help="Observation columns phi leaves out, comma-separated: names, or patterns where * is any "
-            "characters and ? one ('robot?_proprio-state*': a robosuite robot's own state). One that names "
-            "nothing is an error listing every column. Recorded in the encoder file."
+            "characters and ? one ('robot?_proprio-state*': a robosuite robot's own state); on robosuite "
+            "data also the observables inside them ('robot?_joint*,robot?_eef*'). One that names nothing "
+            "is an error listing every column. Recorded in the encoder file."
         ),
     ] = "",
     drop_nonfinite: DropNonFiniteOpt = False,
