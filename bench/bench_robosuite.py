@@ -470,12 +470,10 @@ def _rates_at(curves: list[dict], reached: list[float], mark: int) -> str:
 
 
 def task_rows(
-    root: Path, task: str, arms: list[Arm], scale: Scale, record: dict
+    root: Path, task: str, arms: list[Arm], begun: list[Arm], scale: Scale, models: dict, record: dict
 ) -> tuple[list[str], list[tuple[str, list]]]:
     """The report's table rows of one task, and the curves of each arm for its figure (`_started`
-    reads and fills the run record)."""
-    begun = [a for a in arms if has_begun(root, task, a, scale, record)]
-    models = reward_models(root, task, scale, begun)
+    reads and fills the run record); the arms not `begun` are rows of "not run yet"."""
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
     lines, curves = [], []
@@ -567,11 +565,10 @@ def stall_policy(run: RunDir) -> tuple[Path, str] | None:
     return (latest, f"at {RunDir.checkpoint_steps(latest) / 1000:.0f}k") if latest else None
 
 
-def stalls(root: Path, task: str, arms: list[Arm], scale: Scale) -> list[Stall]:
+def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict) -> list[Stall]:
     """The first seed of every reward-model arm that has a policy in the cache (seed 0 unless the
     cache lost it), rolled out (cached) and seen by its reward model (an online arm's newest one),
     after the demos; [] when no such arm has one."""
-    models = reward_models(root, task, scale, arms)
     found = []
     for arm in (a for a in arms if a.reward in ENCODER_OF):
         model, policy = arm_reward(models, arm), None
@@ -634,7 +631,9 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
     ]
     record = read_run_record(out)
     for task in tasks:
-        table, curves = task_rows(root, task, arms, scale, record)
+        begun = [a for a in arms if has_begun(root, task, a, scale, record)]
+        models = reward_models(root, task, scale, begun)  # once: the table and the stalls both ask
+        table, curves = task_rows(root, task, arms, begun, scale, models, record)
         write_run_record(out, record)
         png = out.parent / "results" / f"robosuite-{task.lower()}.png"
         png.parent.mkdir(parents=True, exist_ok=True)
@@ -643,7 +642,7 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
             text += [*table, "", f"![{task}](results/{png.name})", ""]
         else:
             text += [*table, ""]
-        found = stalls(root, task, [a for a in arms if has_begun(root, task, a, scale, record)], scale)
+        found = stalls(root, task, begun, scale, models)
         if found:
             picture = png.with_name(f"robosuite-{task.lower()}-stall.png")
             stall_figure(f"robosuite {task}: the reward model's distance along the policies' episodes", found, picture)

@@ -280,12 +280,14 @@ def matching_columns(
     chosen: set[int] = set()
     unknown = []
     observables: list[str] | None = None
+    asked = sources is None  # sources is asked once at most: it may build an env
     for entry in entries:
         match = _matcher(entry)
         matched = {i for i, name in enumerate(names) if match(name)}
-        if not matched and sources is not None:
-            observables = sources() if observables is None else observables
-            matched = {i for i, source in enumerate(observables or []) if match(source)}
+        if not matched and not asked:
+            observables, asked = sources(), True
+        if not matched and observables:
+            matched = {i for i, source in enumerate(observables) if match(source)}
         if not matched:
             unknown.append(entry)
         chosen |= matched
