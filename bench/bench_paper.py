@@ -7,12 +7,17 @@ data: 200 training episodes, seed 0; 100 held-out episodes, seed 1000):
 1. distance quality of every encoder method (the paper's loss, its step ablation 10/30/50/80,
    qrl, vae, contrastive, identity, mlr, dreamer), held out, with the ground truth and descent figures;
 2. PPO success against env steps, several seeds, for raw reward and each method's reward model
-   (paper form, lambda * d(s_0) = 0.5, goals = the training data's successful final states);
+   (paper form, lambda * d(s_0) = 0.5, goals = the training data's successful final states), and
+   BiPaRS (`train --shaping bipars`) learning the weight of two given shapings: the raw-state
+   Euclidean distance to those goal states (the paper's naive shaping) and qrl's reward model;
 3. skill chaining on maze:medium split at a waypoint cell (the paper's Figure 7): skill 1 goes
    from the start to the waypoint, skill 2 from the waypoint to the goal; skill 1 is fine-tuned
    with the chain reward (centres: skill 2's successful initial states) or without it (raw reward,
    same steps), and the chain (skill 1 until it reaches the waypoint, then skill 2) is evaluated
    on the full task.
+
+`--arms` runs some rows of the distance and shaping parts alone (labels, or their slugs such as
+`tdrp-step25` and `bipars-euclid`) and keeps the other rows of that part's record as they were.
 
 Every part caches its datasets, encoders and runs under --out (default: the cache root's paper/,
 see bench.lib.cache), keyed by their configuration, so an interrupted run resumes; its figures go
@@ -23,6 +28,7 @@ RESULTS.md and its PNGs, on a machine whose cache is empty too. `--smoke` runs e
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
@@ -75,6 +81,9 @@ KEYS = [
     ("truth_spearman_still", "truth set"),
     ("goal_set_descent", "set descent"),
 ]
+# BiPaRS (rl/bipars.py) with each given shaping f: (label, the encoder arm whose reward model it
+# is given, --bipars-f). f = euclid reads only that model's raw goal states (identity's: no fit).
+BIPARS_ARMS = (("bipars euclid", "identity", "euclid"), ("bipars qrl", "qrl", "model"))
 LAYOUTS = BENCH / "layouts"
 SKILL1 = f"maze:{LAYOUTS / 'medium-to-waypoint.txt'}"  # start cell -> waypoint cell (row 3, column 4)
 SKILL2 = f"maze:{LAYOUTS / 'medium-from-waypoint.txt'}"  # waypoint cell -> goal cell
@@ -117,9 +126,31 @@ def encoder_arms() -> list[tuple[str, str, int]]:
     return arms + [(f"tdrp step={s}", "tdrp", s) for s in ABLATION]
 
 
+def slug(label: str) -> str:
+    """A row's label as a name: `tdrp step=25` -> `tdrp-step25`."""
+    return label.replace(" ", "-").replace("=", "")
+
+
 def run_name(tag: str, label: str) -> str:
     """The readable prefix of a maze's encoder or PPO run in the cache: `medium-tdrp-step25`."""
-    return f"{tag}-{label.replace(' ', '-').replace('=', '')}"
+    return f"{tag}-{slug(label)}"
+
+
+def shaping_labels() -> list[str]:
+    """Every row of the shaping part, in the report's order."""
+    return ["raw", *(a[0] for a in encoder_arms()[: len(METHODS)]), *(a[0] for a in BIPARS_ARMS)]
+
+
+def chosen(labels: list[str], arms: set[str] | None) -> list[str]:
+    """The labels `--arms` names (by label or slug), all of them without it."""
+    return labels if arms is None else [label for label in labels if label in arms or slug(label) in arms]
+
+
+def merged(kept: dict, made: dict, order: list[str]) -> dict:
+    """A part's record: the rows just made, and the rows kept from before where none was made, in
+    the report's order (a row the order does not know goes last)."""
+    rows = kept | made
+    return {label: rows[label] for label in [*order, *rows] if label in rows} if kept else made
 
 
 def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
@@ -130,7 +161,7 @@ def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: S
 # ---------------------------------------------------------------- part 1: distance quality
 
 
-def distance_part(out: Path, tag: str, scale: Scale) -> dict:
+def distance_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None) -> dict:
     spec = MAZES[tag]
     train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
     held = dataset(out, random_start(spec), scale.held_episodes, 1000, f"{tag}-held")
@@ -138,7 +169,10 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
     rows: dict[str, dict] = {}
     encoders: dict[str, Encoder] = {}
     print(f"\n[distance] {spec}: train {train_data.num_steps} steps, held-out {held.num_steps}", file=sys.stderr)
-    for label, method, step in encoder_arms():
+    chosen_arms = [arm for arm in encoder_arms() if chosen([arm[0]], arms)]
+    if not chosen_arms:  # --arms names shaping rows only
+        return {}
+    for label, method, step in chosen_arms:
         encoder, seconds = fitted(out, run_name(tag, label), train_data, method, step, scale)
         encoders[label] = encoder
         report = evaluate(encoder, held, maze)
@@ -151,39 +185,64 @@ def distance_part(out: Path, tag: str, scale: Scale) -> dict:
 
     methods = [a[0] for a in encoder_arms()[: len(METHODS)]]
     ablation = [f"tdrp step={s}" for s in ABLATION]
-    landscape_figure([(m, encoders[m]) for m in methods], held, maze, out / f"landscape-{tag}.png")
-    landscape_figure([(m, encoders[m]) for m in ablation], held, maze, out / f"ablation-{tag}.png")
+    for kind, labels in (("landscape", methods), ("ablation", ablation)):
+        if all(label in encoders for label in labels):  # else the figure drawn with all of them stays
+            landscape_figure([(m, encoders[m]) for m in labels], held, maze, out / f"{kind}-{tag}.png")
     return rows
 
 
 # ---------------------------------------------------------------- part 2: shaping
 
 
-def ppo(out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None) -> RunDir:
-    """One PPO run (cached under `out`): its run directory."""
+def ppo(
+    out: Path, name: str, env: str, seed: int, steps: int, reward=None, init: Path | None = None, **shaping
+) -> RunDir:
+    """One PPO run (cached under `out`): its run directory. `shaping`: TrainConfig's shaping fields
+    (a BiPaRS run's)."""
     return trained(
         out, f"{name}-seed{seed}", reward, env=env, learner=MAZE, preset="maze", timesteps=steps, seed=seed,
-        checkpoint_every=steps, init_policy=init,
+        checkpoint_every=steps, init_policy=init, **shaping,
     )  # fmt: skip
 
 
-def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
+def final_weights(run: RunDir) -> dict[str, float]:
+    """A BiPaRS run's z_phi at its last update: the mean and spread over that rollout's states."""
+    with open(run.progress, newline="") as stream:
+        rows = [r for r in csv.DictReader(stream) if r.get("bipars/z_mean")]
+    return {"z_mean": float(rows[-1]["bipars/z_mean"]), "z_std": float(rows[-1]["bipars/z_std"])}
+
+
+def shaping_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None) -> dict:
     spec = MAZES[tag]
     train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
-    arms: list[tuple[str, RewardModel | None]] = [("raw", None)]
+    labels = chosen(shaping_labels(), arms)
+    models: dict[str, RewardModel] = {}
+
+    def model_of(label: str, method: str, step: int) -> RewardModel:
+        if label not in models:
+            encoder = fitted(out, run_name(tag, label), train_data, method, step, scale)[0]
+            models[label] = reward_model(encoder, train_data, "paper", spec)
+        return models[label]
+
+    runs: list[tuple[str, RewardModel | None, dict]] = [("raw", None, {})] if "raw" in labels else []
     for label, method, step in encoder_arms()[: len(METHODS)]:
-        name = run_name(tag, label)
-        arms.append(
-            (label, reward_model(fitted(out, name, train_data, method, step, scale)[0], train_data, "paper", spec))
-        )
+        if label in labels:
+            runs.append((label, model_of(label, method, step), {}))
+    for label, method, f in BIPARS_ARMS:
+        if label in labels:
+            shaping = {"shaping": "bipars", "bipars_options": {"f": f}}
+            runs.append((label, model_of(method, method, SHAPING_STEP), shaping))
     rows = {}
     print(f"\n[shaping] {spec}: PPO {scale.steps:,} steps, {scale.seeds} seeds", file=sys.stderr)
-    for label, model in arms:
-        curves, seconds = [], []
+    for label, model, shaping in runs:
+        curves, seconds, weights = [], [], []
         for seed in range(scale.seeds):
-            curve, run_seconds = curve_and_seconds(ppo(out, run_name(tag, label), spec, seed, scale.steps, model))
+            run = ppo(out, run_name(tag, label), spec, seed, scale.steps, model, **shaping)
+            curve, run_seconds = curve_and_seconds(run)
             curves.append(curve)
             seconds.append(run_seconds)
+            if shaping:
+                weights.append(final_weights(run))
         marks = [m for m in (50_000, 100_000, 300_000) if m <= scale.steps] or [scale.steps]
         rows[label] = {
             "success": {str(m): [at(c, m) for c in curves] for m in marks},
@@ -192,6 +251,7 @@ def shaping_part(out: Path, tag: str, scale: Scale) -> dict:
             "curves": [
                 {"timesteps": c["timesteps"].tolist(), "success_rate": c["success_rate"].tolist()} for c in curves
             ],
+            **({"weights": weights} if weights else {}),
         }
         final = rows[label]["success"][str(marks[-1])]
         print(f"  {label:18s} {np.mean(final):.0%} ({'/'.join(f'{s:.0%}' for s in final)})", file=sys.stderr)
@@ -349,6 +409,41 @@ def records_of(results_path: Path) -> Path:
     return kept_beside(results_path, "paper")
 
 
+def shaping_section(tag: str, rows: dict, figures: Path) -> list[str]:
+    """The report's PPO table of a maze, BiPaRS's weights under it, and its success figure."""
+    marks = list(next(iter(rows.values()))["success"])
+    lines = [
+        f"## PPO shaped by each reward model, {MAZES[tag]}",
+        "",
+        "Success over the last 100 training episodes (mean, then per seed); env steps to first reach 80%.",
+        "",
+        "| reward | " + " | ".join(f"@{int(m) // 1000}k" for m in marks) + " | to 80% | run s |",
+        "|---|" + "---:|" * (len(marks) + 2),
+    ]
+    for label, row in rows.items():
+        reach = reach_cell(row["to_80"])
+        lines.append(
+            f"| {label} | " + " | ".join(seeds_cell(row["success"][m]) for m in marks)
+            + f" | {reach} | {np.mean(row['seconds']):.0f} |"
+        )  # fmt: skip
+    weighted = {label: row["weights"] for label, row in rows.items() if "weights" in row}
+    if weighted:
+        lines += [
+            "",
+            "BiPaRS's learned weight z_phi (starting at 1: the given shaping as it is) at its last "
+            "update, mean and spread over that rollout's states, per seed: "
+            + "; ".join(
+                f"{label} " + ", ".join(f"{w['z_mean']:.2f} ± {w['z_std']:.2f}" for w in weights)
+                for label, weights in weighted.items()
+            )
+            + ". bipars euclid: f is the raw-state Euclidean distance to the goal states; "
+            "bipars qrl: f is qrl's reward model's shaping (z = 1 is the qrl row).",
+        ]
+    success_figure(rows, f"{MAZES[tag]}: PPO, sparse reward + shaping", figures / f"success-{tag}.png")
+    lines += ["", f"![success {tag}](results/success-{tag}.png)", ""]
+    return lines
+
+
 def write_report(out: Path, results_path: Path, figures: Path, command: str) -> None:
     records = records_of(results_path)
     results = {p.stem: json.loads(p.read_text()) for p in sorted(records.glob("*.json"))}
@@ -396,24 +491,7 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
                     lines += ["", f"![{kind} {tag}](results/{kind}-{tag}.png)"]
             lines.append("")
         if f"shaping-{tag}" in results:
-            rows = results[f"shaping-{tag}"]
-            marks = list(next(iter(rows.values()))["success"])
-            lines += [
-                f"## PPO shaped by each reward model, {MAZES[tag]}",
-                "",
-                "Success over the last 100 training episodes (mean, then per seed); env steps to first reach 80%.",
-                "",
-                "| reward | " + " | ".join(f"@{int(m) // 1000}k" for m in marks) + " | to 80% | run s |",
-                "|---|" + "---:|" * (len(marks) + 2),
-            ]
-            for label, row in rows.items():
-                reach = reach_cell(row["to_80"])
-                lines.append(
-                    f"| {label} | " + " | ".join(seeds_cell(row["success"][m]) for m in marks)
-                    + f" | {reach} | {np.mean(row['seconds']):.0f} |"
-                )  # fmt: skip
-            success_figure(rows, f"{MAZES[tag]}: PPO, sparse reward + shaping", figures / f"success-{tag}.png")
-            lines += ["", f"![success {tag}](results/success-{tag}.png)", ""]
+            lines += shaping_section(tag, results[f"shaping-{tag}"], figures)
     if "chain" in results:
         rows = results["chain"]
         lines += [
@@ -448,6 +526,11 @@ def main() -> None:
     )
     parser.add_argument("--parts", default="distance,shaping,chain,report")
     parser.add_argument("--mazes", default=",".join(MAZES))
+    parser.add_argument(
+        "--arms", default=None,
+        help="Rows of the distance and shaping parts to run (labels or slugs, comma-separated); the "
+        "record keeps the others. Default: all.",
+    )  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--steps", type=int, default=None, help="PPO steps of the shaping part.")
     parser.add_argument("--out", type=Path, default=cache_root() / "paper", help="Cache and results (bench.lib.cache).")
@@ -467,10 +550,20 @@ def main() -> None:
     if parts - {"report"}:  # the report names the invocations that made its runs
         with open(records / "commands.txt", "a") as stream:
             stream.write(command.strip() + "\n")
+    arms = set(args.arms.split(",")) if args.arms else None
+    orders = {"distance": lambda: [a[0] for a in encoder_arms()], "shaping": shaping_labels}
+    known = {name for order in orders.values() for label in order() for name in (label, slug(label))}
+    if arms is not None and arms - known:
+        parser.error(f"--arms: no row {', '.join(sorted(arms - known))}; rows: {', '.join(map(slug, shaping_labels()))}"
+                     f" and the ablation's {', '.join(slug(f'tdrp step={s}') for s in ABLATION)}")
     for tag in args.mazes.split(","):
         for part, run in (("distance", distance_part), ("shaping", shaping_part)):
             if part in parts:
-                (records / f"{part}-{tag}.json").write_text(json.dumps(run(args.out, tag, scale), indent=1))
+                path = records / f"{part}-{tag}.json"
+                kept = json.loads(path.read_text()) if arms is not None and path.exists() else {}
+                rows = merged(kept, run(args.out, tag, scale, arms), orders[part]())
+                if rows:
+                    path.write_text(json.dumps(rows, indent=1))
     if "chain" in parts:
         (records / "chain.json").write_text(json.dumps(chain_part(args.out, scale), indent=1))
     if "report" in parts:

@@ -4,6 +4,7 @@ the chain's handoff works with two scripted skills."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import shutil
@@ -57,7 +58,8 @@ def test_smoke_run_writes_every_table_and_figure(tmp_path):
     for cells in distance.values():
         assert all(c in ("-", "") or -1 <= float(c) <= 1 for c in cells[:-1])
     shaping = table_rows(text, "## PPO shaped by each reward model")
-    assert list(shaping) == ["raw", *methods]
+    assert list(shaping) == ["raw", *methods, "bipars euclid", "bipars qrl"]
+    assert re.search(r"z_phi .* bipars euclid -?\d\.\d\d ± \d\.\d\d; bipars qrl", text)  # its weight, logged
     chain = table_rows(text, "## Skill chaining")
     assert list(chain) == [
         "no fine-tuning", "fine-tuned, raw reward", "fine-tuned, chain reward (tdrp)", "fine-tuned, chain reward (qrl)"
@@ -77,6 +79,26 @@ def test_smoke_run_writes_every_table_and_figure(tmp_path):
     assert again.returncode == 0, again.stderr[-2000:]
     stamp = re.compile(r"Written by .*? on [0-9-]+ [0-9:]+ UTC")
     assert stamp.sub("", results.read_text()) == stamp.sub("", text)
+    # --arms runs those rows alone and keeps the others of the record as they were
+    records = tmp_path / "results" / "paper"
+    before = json.loads((records / "shaping-medium.json").read_text())
+    bad = subprocess.run(
+        [sys.executable, "-m", "bench.bench_paper", "--smoke", "--mazes", "medium", "--parts", "shaping",
+         "--arms", "bipars-euclid,nonesuch", "--out", str(tmp_path / "out"), "--results", str(results)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "--arms: no row nonesuch" in bad.stderr
+    assert json.loads((records / "shaping-medium.json").read_text()) == before  # nothing ran, nothing lost
+    rerun = subprocess.run(
+        [sys.executable, "-m", "bench.bench_paper", "--smoke", "--mazes", "medium", "--parts", "shaping",
+         "--arms", "bipars-euclid", "--out", str(tmp_path / "out"), "--results", str(results)],
+        cwd=ROOT, env={**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache")},
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    after = json.loads((records / "shaping-medium.json").read_text())
+    assert list(after) == list(before) and after["qrl"] == before["qrl"]
+    assert after["bipars euclid"]["curves"] == before["bipars euclid"]["curves"]  # the same seed, the same run
 
 
 def test_cached_runs_are_named_by_their_configuration(tmp_path, monkeypatch):
