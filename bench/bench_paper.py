@@ -81,6 +81,11 @@ KEYS = [
     ("truth_spearman_still", "truth set"),
     ("goal_set_descent", "set descent"),
 ]
+# qrl fitted on the demos plus random play from random starts, blind to the columns no episode changes
+# (`fit-encoder demos.mcap play.mcap --ignore-episode-constants`): the recipe that held on the generated
+# layouts (bench/LAYOUTS.md), where the demos-only distance dips in the corners the demos never visit
+# and reads the goal draw as an episode's name. Measured here on the mazes the defaults were chosen on.
+PLAY_ARMS = {"qrl play-ig": {"ignore_episode_constants": True}}
 # BiPaRS (rl/bipars.py) with each given shaping f: (label, the encoder arm whose reward model it
 # is given, --bipars-f). f = euclid reads only that model's raw goal states (identity's: no fit).
 BIPARS_ARMS = (("bipars euclid", "identity", "euclid"), ("bipars qrl", "qrl", "model"))
@@ -102,10 +107,11 @@ class Scale:
     skill_steps: int = 150_000
     finetune_steps: int = 50_000
     chain_episodes: int = 100
+    play_episodes: int = 200  # random-policy episodes from random starts, beside the demos (PLAY_ARMS)
 
     @classmethod
     def smoke(cls) -> Scale:
-        return cls(12, 6, 1, 1, 1_024, 1_024, 1_024, 4)
+        return cls(12, 6, 1, 1, 1_024, 1_024, 1_024, 4, play_episodes=4)
 
 
 # ---------------------------------------------------------------- data and encoders
@@ -120,10 +126,20 @@ def random_start(spec: str) -> str:
     return f"{spec}{'&' if '?' in spec else '?'}start=random"
 
 
+def method_arms() -> list[tuple[str, str, int]]:
+    """(label, method, step): every method once at the shaping step, fitted on the demos."""
+    return [(f"{m} step={SHAPING_STEP}" if m == "tdrp" else m, m, SHAPING_STEP) for m in METHODS]
+
+
+def reward_arms() -> list[tuple[str, str, int]]:
+    """The encoders whose reward models the shaping part trains with: each method's, and qrl on
+    demos and play."""
+    return method_arms() + [(label, "qrl", SHAPING_STEP) for label in PLAY_ARMS]
+
+
 def encoder_arms() -> list[tuple[str, str, int]]:
-    """(label, method, step): every method once at the shaping step, plus the step ablation."""
-    arms = [(f"{m} step={SHAPING_STEP}" if m == "tdrp" else m, m, SHAPING_STEP) for m in METHODS]
-    return arms + [(f"tdrp step={s}", "tdrp", s) for s in ABLATION]
+    """Every encoder of the distance part: the reward arms', then the step ablation."""
+    return reward_arms() + [(f"tdrp step={s}", "tdrp", s) for s in ABLATION]
 
 
 def slug(label: str) -> str:
@@ -138,7 +154,7 @@ def run_name(tag: str, label: str) -> str:
 
 def shaping_labels() -> list[str]:
     """Every row of the shaping part, in the report's order."""
-    return ["raw", *(a[0] for a in encoder_arms()[: len(METHODS)]), *(a[0] for a in BIPARS_ARMS)]
+    return ["raw", *(a[0] for a in reward_arms()), *(a[0] for a in BIPARS_ARMS)]
 
 
 def chosen(labels: list[str], arms: set[str] | None) -> list[str]:
@@ -153,9 +169,23 @@ def merged(kept: dict, made: dict, order: list[str]) -> dict:
     return {label: rows[label] for label in [*order, *rows] if label in rows} if kept else made
 
 
-def fitted(out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
-    """The encoder fitted on `data` (cached under `out` with its fit time)."""
-    return cached_fit(out, name, data, FitConfig(method=method, step=step, val_frac=0.0, epochs=scale.epochs))
+def fitted(
+    out: Path, name: str, data: Dataset, method: str, step: int, scale: Scale, **options
+) -> tuple[Encoder, float]:
+    """The encoder fitted on `data` (cached under `out` with its fit time); `options`: FitConfig's others."""
+    config = FitConfig(method=method, step=step, val_frac=0.0, epochs=scale.epochs, **options)
+    return cached_fit(out, name, data, config)
+
+
+def arm_encoder(out: Path, tag: str, label: str, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
+    """An encoder arm's encoder on a maze: on its demos, or for a PLAY_ARMS one on its demos and its
+    random play (`play_episodes` random-policy episodes from random starts)."""
+    spec = random_start(MAZES[tag])
+    demos = collected(out, f"{tag}-train", spec, "expert", scale.train_episodes, 0)
+    if label not in PLAY_ARMS:
+        return fitted(out, run_name(tag, label), load_dataset(demos), method, step, scale)
+    play = collected(out, f"{tag}-play", spec, "random", scale.play_episodes, 2000)
+    return fitted(out, run_name(tag, label), load_dataset([demos, play]), method, step, scale, **PLAY_ARMS[label])
 
 
 # ---------------------------------------------------------------- part 1: distance quality
@@ -173,7 +203,7 @@ def distance_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = Non
     if not chosen_arms:  # --arms names shaping rows only
         return {}
     for label, method, step in chosen_arms:
-        encoder, seconds = fitted(out, run_name(tag, label), train_data, method, step, scale)
+        encoder, seconds = arm_encoder(out, tag, label, method, step, scale)
         encoders[label] = encoder
         report = evaluate(encoder, held, maze)
         rows[label] = {key: report[f"encoder_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
@@ -183,10 +213,11 @@ def distance_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = Non
     rows["true distance"] = {"descent": report["true_descent"]}
     from tdrp_cli.eval.viz import landscape_figure
 
-    methods = [a[0] for a in encoder_arms()[: len(METHODS)]]
+    methods = [a[0] for a in method_arms()]
     ablation = [f"tdrp step={s}" for s in ABLATION]
     for kind, labels in (("landscape", methods), ("ablation", ablation)):
         if all(label in encoders for label in labels):  # else the figure drawn with all of them stays
+            labels += [label for label in PLAY_ARMS if label in encoders and kind == "landscape"]
             landscape_figure([(m, encoders[m]) for m in labels], held, maze, out / f"{kind}-{tag}.png")
     return rows
 
@@ -219,13 +250,13 @@ def shaping_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None
     models: dict[str, RewardModel] = {}
 
     def model_of(label: str, method: str, step: int) -> RewardModel:
-        if label not in models:
-            encoder = fitted(out, run_name(tag, label), train_data, method, step, scale)[0]
+        if label not in models:  # goals: the demos' successful final states, whatever the encoder saw
+            encoder = arm_encoder(out, tag, label, method, step, scale)[0]
             models[label] = reward_model(encoder, train_data, "paper", spec)
         return models[label]
 
     runs: list[tuple[str, RewardModel | None, dict]] = [("raw", None, {})] if "raw" in labels else []
-    for label, method, step in encoder_arms()[: len(METHODS)]:
+    for label, method, step in reward_arms():
         if label in labels:
             runs.append((label, model_of(label, method, step), {}))
     for label, method, f in BIPARS_ARMS:

@@ -51,14 +51,14 @@ def test_smoke_run_writes_every_table_and_figure(tmp_path):
     assert proc.stdout.strip() == text.strip()  # the report is the result, on stdout
     distance = table_rows(text, "## Distance quality, maze:medium")
     methods = ["tdrp step=25", "qrl", "vae", "contrastive", "identity", "mlr", "dreamer"]
-    expected = methods + [f"tdrp step={s}" for s in (10, 30, 50, 80)]
+    expected = methods + ["qrl play-ig"] + [f"tdrp step={s}" for s in (10, 30, 50, 80)]
     assert list(distance)[: len(expected)] == expected
     assert distance["identity"][:-1] == distance["raw obs"][:-1]  # identity is the raw observations
     assert distance["true distance"][3] == "1.000"  # descent on the true distance always arrives
     for cells in distance.values():
         assert all(c in ("-", "") or -1 <= float(c) <= 1 for c in cells[:-1])
     shaping = table_rows(text, "## PPO shaped by each reward model")
-    assert list(shaping) == ["raw", *methods, "bipars euclid", "bipars qrl"]
+    assert list(shaping) == ["raw", *methods, "qrl play-ig", "bipars euclid", "bipars qrl"]
     assert re.search(r"z_phi .* bipars euclid -?\d\.\d\d ± \d\.\d\d; bipars qrl", text)  # its weight, logged
     chain = table_rows(text, "## Skill chaining")
     assert list(chain) == [
