@@ -144,9 +144,14 @@ def test_viz_writes_real_pngs(encoder_file, tiny_dataset, tmp_path):
     with Image.open(out) as image:
         assert image.format == "PNG" and image.width > 800
     land = tmp_path / "land.png"
-    result = run_tdrp("viz", "--landscape", encoder_file, tiny_dataset, "--env", "maze:umaze", "-o", land)
+    twin = tmp_path / "twin.pt"  # the same method and step: each keeps its own panel and figures
+    twin.write_bytes(encoder_file.read_bytes())
+    result = run_tdrp("viz", "--landscape", encoder_file, twin, tiny_dataset, "--env", "maze:umaze", "-o", land)
     assert result.code == 0, result.stderr
-    assert result.json()["figures"]["true shortest path"]["descent"] == 1.0
+    figures = result.json()["figures"]
+    assert figures["true shortest path"]["descent"] == 1.0
+    mine = [key for key in figures if key.endswith((f"({encoder_file.name})", "(twin.pt)"))]
+    assert len(mine) == 2 and figures[mine[0]] == figures[mine[1]]
     with Image.open(land) as image:
         assert image.format == "PNG" and image.width > 1500
 

@@ -16,6 +16,15 @@ def _label(path: Path, header: dict) -> str:
     return f"{header.get('method', 'tdrp')} step={step}" if step is not None else path.stem
 
 
+def _labels(paths: list[Path], headers: list[dict]) -> list[str]:
+    """Each encoder's panel title and key in the figures: its method and step, with its file
+    where two share them (two qrl fits on other data), else one would hide the other."""
+    labels = [_label(p, h) for p, h in zip(paths, headers, strict=True)]
+    shared = {label for label in labels if labels.count(label) > 1}
+    labels = [f"{label} ({p.name})" if label in shared else label for p, label in zip(paths, labels, strict=True)]
+    return [f"{label} #{i + 1}" if labels.count(label) > 1 else label for i, label in enumerate(labels)]
+
+
 def viz_command(
     paths: Annotated[list[Path], typer.Argument(help="Encoder files (.pt), then the dataset.", show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")],
@@ -43,10 +52,9 @@ def viz_command(
     if output.suffix.lower() != ".png":
         raise OptionError(f"{output}: the figure is written as PNG; name it .png")
     check_new_output(output, force)
-    encoders = []
-    for path in encoder_paths:
-        model, header = load_encoder(path)
-        encoders.append((_label(path, header), model))
+    loaded = [load_encoder(path) for path in encoder_paths]
+    labels = _labels(encoder_paths, [header for _, header in loaded])
+    encoders = [(label, model) for label, (model, _) in zip(labels, loaded, strict=True)]
     data = load_dataset(data_paths)
     for path, (_, model) in zip(encoder_paths, encoders, strict=True):
         if model.config.obs_dim != data.obs.shape[1]:
