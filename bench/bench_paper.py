@@ -5,7 +5,8 @@ On maze:medium and maze:detour, each also with 16 distractor dims (MAZES; random
 data: 200 training episodes, seed 0; 100 held-out episodes, seed 1000):
 
 1. distance quality of every encoder method (the paper's loss, its step ablation 10/30/50/80,
-   qrl, vae, contrastive, identity, mlr, dreamer), held out, with the ground truth and descent figures;
+   qrl, vae, contrastive, identity, mlr, dreamer; and qrl on the demos plus random play, PLAY_ARMS),
+   held out, with the ground truth and descent figures;
 2. PPO success against env steps, several seeds, for raw reward and each method's reward model
    (paper form, lambda * d(s_0) = 0.5, goals = the training data's successful final states), and
    BiPaRS (`train --shaping bipars`) learning the weight of two given shapings: the raw-state
@@ -217,7 +218,7 @@ def distance_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = Non
     ablation = [f"tdrp step={s}" for s in ABLATION]
     for kind, labels in (("landscape", methods), ("ablation", ablation)):
         if all(label in encoders for label in labels):  # else the figure drawn with all of them stays
-            labels += [label for label in PLAY_ARMS if label in encoders and kind == "landscape"]
+            labels = labels + [label for label in PLAY_ARMS if label in encoders and kind == "landscape"]
             landscape_figure([(m, encoders[m]) for m in labels], held, maze, out / f"{kind}-{tag}.png")
     return rows
 
