@@ -391,14 +391,15 @@ def seeds_cell(values: list[float]) -> str:
 
 
 def success_figure(rows: dict, title: str, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = plt.subplots(figsize=(8.5, 4.2))
     steps = max(max(c["timesteps"][-1] for c in row["curves"]) for row in rows.values())
-    for label, row in rows.items():
+    for i, (label, row) in enumerate(rows.items()):
         grid, ys = on_grid(row["curves"], steps)
-        ax.plot(grid, ys.mean(0), label=label)
-        ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.12)
+        colour, style = f"C{i % 10}", ("-", "--", ":")[i // 10 % 3]  # past ten arms the colours repeat
+        ax.plot(grid, ys.mean(0), label=label, color=colour, linestyle=style)
+        ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.08, color=colour)
     ax.set(xlabel="env steps", ylabel="success rate (last 100 episodes)", title=title, ylim=(-0.02, 1.02))
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes, off the curves
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
