@@ -163,3 +163,16 @@ def test_chain_of_two_scripted_skills_solves_the_task():
         assert layout.cell_at(chain.handoff[:2]) == layout.goal_cell
         assert np.linalg.norm(chain.handoff[:2] - chain.target) <= 0.45
     assert successes == 5
+
+
+def test_arms_pick_rows_by_label_or_slug_and_the_record_keeps_the_others():
+    labels = bench_paper.shaping_labels()
+    assert labels[0] == "raw" and labels[-2:] == ["bipars euclid", "bipars qrl"] and "qrl play-ig" in labels
+    assert bench_paper.chosen(labels, {"tdrp-step25", "bipars qrl"}) == ["tdrp step=25", "bipars qrl"]
+    assert bench_paper.chosen(labels, None) == labels
+    kept = {"raw": {"a": 1}, "qrl": {"a": 2}, "an old row": {"a": 3}}
+    made = {"bipars euclid": {"a": 4}, "tdrp step=25": {"a": 5}, "qrl": {"a": 6}}
+    rows = bench_paper.merged(kept, made, labels)
+    assert list(rows) == ["raw", "tdrp step=25", "qrl", "bipars euclid", "an old row"]  # the report's order
+    assert rows["qrl"] == {"a": 6} and rows["raw"] == {"a": 1}  # made replaces kept; kept stays
+    assert bench_paper.merged({}, made, labels) == made  # a whole part: what it made, as made
