@@ -556,29 +556,34 @@ def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
 STALL_EPISODES = 3  # deterministic episodes of each reward-model arm's policy in the stall figure
 
 
-def stall_policy(run: RunDir) -> tuple[Path, str] | None:
-    """The policy a stall figure rolls out, and what it is: the final one once the run has one,
-    else its newest checkpoint (a run under way)."""
-    if run.policy.is_file():
-        return run.policy, "final"
+def stall_policy(run: RunDir) -> tuple[Path, str, int] | None:
+    """The policy a stall figure rolls out, what it is, and the env steps behind it: the final one
+    once the run has one, else its newest checkpoint (a run under way)."""
+    if run.policy.is_file() and run.summary.is_file():
+        return run.policy, "final", int(json.loads(run.summary.read_text())["timesteps"])
     latest = run.latest_checkpoint()
-    return (latest, f"at {RunDir.checkpoint_steps(latest) / 1000:.0f}k") if latest else None
+    if latest is None:
+        return None
+    steps = RunDir.checkpoint_steps(latest) or 0
+    return latest, f"at {steps / 1000:.0f}k", steps
 
 
 def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict) -> list[Stall]:
-    """The first seed of every reward-model arm that has a policy in the cache (seed 0 unless the
-    cache lost it), rolled out (cached) and seen by its reward model (an online arm's newest one),
-    after the demos; [] when no such arm has one."""
+    """The seed of every reward-model arm whose cached policy has trained longest (the lower seed
+    of a tie; a seed begun minutes ago says nothing of where the arm stalls), rolled out (cached)
+    and seen by its reward model (an online arm's newest one), after the demos; [] when no such
+    arm has one."""
     found = []
     for arm in (a for a in arms if a.reward in ENCODER_OF):
-        model, policy = arm_reward(models, arm), None
+        model, candidates = arm_reward(models, arm), []
         for seed in range(scale.seeds_of(task, arm)):
             run, _ = run_entry(root, _prefix(task, arm, seed), model, **run_config(task, arm, seed, scale, root))
             policy = stall_policy(run) if run.path.is_dir() else None
             if policy is not None:
-                break
-        if policy is None:
+                candidates.append((policy[2], -seed, seed, run, policy))
+        if not candidates:
             continue
+        _, _, seed, run, policy = max(candidates, key=lambda c: c[:2])
         if arm.online and run.online_reward.is_file():
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
