@@ -178,15 +178,17 @@ def fitted(
     return cached_fit(out, name, data, config)
 
 
-def arm_encoder(out: Path, tag: str, label: str, method: str, step: int, scale: Scale) -> tuple[Encoder, float]:
-    """An encoder arm's encoder on a maze: on its demos, or for a PLAY_ARMS one on its demos and its
-    random play (`play_episodes` random-policy episodes from random starts)."""
-    spec = random_start(MAZES[tag])
-    demos = collected(out, f"{tag}-train", spec, "expert", scale.train_episodes, 0)
+def arm_encoder(
+    out: Path, tag: str, arm: tuple[str, str, int], demos: Dataset, scale: Scale
+) -> tuple[Encoder, float]:
+    """An encoder arm's (label, method, step) encoder on a maze: on its `demos`, or for a PLAY_ARMS
+    one on its demos and its random play (`play_episodes` random-policy episodes from random starts)."""
+    label, method, step = arm
     if label not in PLAY_ARMS:
-        return fitted(out, run_name(tag, label), load_dataset(demos), method, step, scale)
-    play = collected(out, f"{tag}-play", spec, "random", scale.play_episodes, 2000)
-    return fitted(out, run_name(tag, label), load_dataset([demos, play]), method, step, scale, **PLAY_ARMS[label])
+        return fitted(out, run_name(tag, label), demos, method, step, scale)
+    play = collected(out, f"{tag}-play", random_start(MAZES[tag]), "random", scale.play_episodes, 2000)
+    data = load_dataset([*demos.shards, play])
+    return fitted(out, run_name(tag, label), data, method, step, scale, **PLAY_ARMS[label])
 
 
 # ---------------------------------------------------------------- part 1: distance quality
@@ -203,8 +205,9 @@ def distance_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = Non
     chosen_arms = [arm for arm in encoder_arms() if chosen([arm[0]], arms)]
     if not chosen_arms:  # --arms names shaping rows only
         return {}
-    for label, method, step in chosen_arms:
-        encoder, seconds = arm_encoder(out, tag, label, method, step, scale)
+    for arm in chosen_arms:
+        label = arm[0]
+        encoder, seconds = arm_encoder(out, tag, arm, train_data, scale)
         encoders[label] = encoder
         report = evaluate(encoder, held, maze)
         rows[label] = {key: report[f"encoder_{key}"] for key, _ in KEYS} | {"fit_seconds": seconds}
@@ -250,20 +253,22 @@ def shaping_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None
     labels = chosen(shaping_labels(), arms)
     models: dict[str, RewardModel] = {}
 
-    def model_of(label: str, method: str, step: int) -> RewardModel:
+    by_label = {arm[0]: arm for arm in reward_arms()}
+
+    def model_of(label: str) -> RewardModel:
         if label not in models:  # goals: the demos' successful final states, whatever the encoder saw
-            encoder = arm_encoder(out, tag, label, method, step, scale)[0]
+            encoder = arm_encoder(out, tag, by_label[label], train_data, scale)[0]
             models[label] = reward_model(encoder, train_data, "paper", spec)
         return models[label]
 
     runs: list[tuple[str, RewardModel | None, dict]] = [("raw", None, {})] if "raw" in labels else []
-    for label, method, step in reward_arms():
+    for label, _, _ in reward_arms():
         if label in labels:
-            runs.append((label, model_of(label, method, step), {}))
-    for label, method, f in BIPARS_ARMS:
+            runs.append((label, model_of(label), {}))
+    for label, given, f in BIPARS_ARMS:
         if label in labels:
             shaping = {"shaping": "bipars", "bipars_options": {"f": f}}
-            runs.append((label, model_of(method, method, SHAPING_STEP), shaping))
+            runs.append((label, model_of(given), shaping))
     rows = {}
     print(f"\n[shaping] {spec}: PPO {scale.steps:,} steps, {scale.seeds} seeds", file=sys.stderr)
     for label, model, shaping in runs:

@@ -580,10 +580,10 @@ def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict) -
             run, _ = run_entry(root, _prefix(task, arm, seed), model, **run_config(task, arm, seed, scale, root))
             policy = stall_policy(run) if run.path.is_dir() else None
             if policy is not None:
-                candidates.append((policy[2], -seed, seed, run, policy))
+                candidates.append((seed, run, policy))
         if not candidates:
             continue
-        _, _, seed, run, policy = max(candidates, key=lambda c: c[:2])
+        seed, run, policy = max(candidates, key=lambda c: (c[2][2], -c[0]))  # most steps, then lowest seed
         if arm.online and run.online_reward.is_file():
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
