@@ -42,6 +42,8 @@ import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, digest, fitted, kept_beside, trained  # noqa: E402
 from bench.lib.curves import peak  # noqa: E402
+from bench.lib.markdown import head as table_head  # noqa: E402
+from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
@@ -453,12 +455,14 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "",
         "## Per layout",
         "",
-        "| layout | path / line | qrl Spearman | qrl descent | qrl climb from the start | "
-        + "".join(f"{PLAY_LABELS[p]}: descent / climb | " for p in PLAY_ENCODERS)
-        + "tdrp descent | x-y descent | "
-        + " | ".join(f"{ARM_LABELS[a]}: end / best / eval / sampled" for a in arms)
-        + " |",
-        "|---" * (7 + len(PLAY_ENCODERS) + len(arms)) + "|",
+        *table_head(
+            [
+                "layout", "path / line", "qrl Spearman", "qrl descent", "qrl climb from the start",
+                *(f"{PLAY_LABELS[p]}: descent / climb" for p in PLAY_ENCODERS),
+                "tdrp descent", "x-y descent",
+                *(f"{ARM_LABELS[a]}: end / best / eval / sampled" for a in arms),
+            ]
+        ),  # fmt: skip
     ]
     for d in distances:
         cells = []
@@ -471,17 +475,21 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
                 if runs
                 else "not run"
             )
-        played = "".join(
-            f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f} | "
+        played = [
+            f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f}"
             if f"{name}_descent" in d
-            else ("not fitted | " if "qrl_descent" in d else "not measured | ")
+            else ("not fitted" if "qrl_descent" in d else "not measured")
             for name in PLAY_ENCODERS.values()
-        )
+        ]
         text.append(
-            f"| {d['layout']} | {d['ratio']:.2f} | {_figure(d, 'qrl_spearman_goal', '.3f')} | "
-            f"{_figure(d, 'qrl_descent', '.2f')} | {_figure(d, 'qrl_start_climb', '.2f')} | {played}"
-            f"{_figure(d, 'tdrp_descent', '.2f')} | {_figure(d, 'xy_descent', '.2f')} | " + " | ".join(cells) + " |"
-        )
+            table_row(
+                [
+                    d["layout"], f"{d['ratio']:.2f}", _figure(d, "qrl_spearman_goal", ".3f"),
+                    _figure(d, "qrl_descent", ".2f"), _figure(d, "qrl_start_climb", ".2f"), *played,
+                    _figure(d, "tdrp_descent", ".2f"), _figure(d, "xy_descent", ".2f"), *cells,
+                ]
+            )
+        )  # fmt: skip
     text += ["", "## Distribution over layouts", ""]
     for key, label in (
         ("qrl_descent", "qrl descent"),

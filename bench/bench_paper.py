@@ -48,6 +48,8 @@ import numpy as np  # noqa: E402
 from bench.lib.cache import cache_root, collected, curve_and_seconds, kept_beside, trained  # noqa: E402
 from bench.lib.cache import fitted as cached_fit  # noqa: E402
 from bench.lib.curves import at, first_reach, on_grid, reach_cell  # noqa: E402
+from bench.lib.markdown import head as table_head  # noqa: E402
+from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
 from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig  # noqa: E402
@@ -455,15 +457,11 @@ def shaping_section(tag: str, rows: dict, figures: Path) -> list[str]:
         "",
         "Success over the last 100 training episodes (mean, then per seed); env steps to first reach 80%.",
         "",
-        "| reward | " + " | ".join(f"@{int(m) // 1000}k" for m in marks) + " | to 80% | run s |",
-        "|---|" + "---:|" * (len(marks) + 2),
+        *table_head(["reward", *(f"@{int(m) // 1000}k" for m in marks), "to 80%", "run s"], numeric=True),
     ]
     for label, row in rows.items():
-        reach = reach_cell(row["to_80"])
-        lines.append(
-            f"| {label} | " + " | ".join(seeds_cell(row["success"][m]) for m in marks)
-            + f" | {reach} | {np.mean(row['seconds']):.0f} |"
-        )  # fmt: skip
+        success = [seeds_cell(row["success"][m]) for m in marks]
+        lines.append(table_row([label, *success, reach_cell(row["to_80"]), f"{np.mean(row['seconds']):.0f}"]))
     weighted = {label: row["weights"] for label, row in rows.items() if "weights" in row}
     if weighted:
         lines += [
@@ -513,15 +511,12 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
                 "cell of the goal (set)."
                 + (" With distractors, descents are means over 5 noise draws." if "d16" in tag else ""),
                 "",
-                "| encoder | " + " | ".join(label for _, label in KEYS) + " | fit s |",
-                "|---|" + "---:|" * (len(KEYS) + 1),
+                *table_head(["encoder", *(label for _, label in KEYS), "fit s"], numeric=True),
             ]
             for label, row in rows.items():
                 fit = row.get("fit_seconds")
-                lines.append(
-                    f"| {label} | " + " | ".join(fmt(row.get(k, float("nan"))) for k, _ in KEYS)
-                    + f" | {'' if fit is None else f'{fit:.0f}'} |"
-                )  # fmt: skip
+                cells = [fmt(row.get(k, float("nan"))) for k, _ in KEYS]
+                lines.append(table_row([label, *cells, "" if fit is None else f"{fit:.0f}"]))
             for kind in ("landscape", "ablation"):
                 if (out / f"{kind}-{tag}.png").exists():  # drawn by the distance part, in the cache
                     (figures / f"{kind}-{tag}.png").write_bytes((out / f"{kind}-{tag}.png").read_bytes())
@@ -540,16 +535,21 @@ def write_report(out: Path, results_path: Path, figures: Path, command: str) -> 
             "chain is evaluated on maze:medium (deterministic actions). Handoff: the state where skill 1 "
             "reaches the waypoint; its speed, and its qrl distance to the centres of skill 2's initial set.",
             "",
-            "| skill 1 | chain success | handoff rate | handoff speed | handoff distance |",
-            "|---|---:|---:|---:|---:|",
+            *table_head(
+                ["skill 1", "chain success", "handoff rate", "handoff speed", "handoff distance"], numeric=True
+            ),
         ]
         for label, runs in rows.items():
             lines.append(
-                f"| {label} | {seeds_cell([r['chain_success'] for r in runs])} | "
-                f"{seeds_cell([r['handoff_rate'] for r in runs])} | "
-                f"{np.nanmean([r['handoff_speed'] for r in runs]):.2f} | "
-                f"{np.nanmean([r['handoff_distance'] for r in runs]):.2f} |"
-            )
+                table_row(
+                    [
+                        label, seeds_cell([r["chain_success"] for r in runs]),
+                        seeds_cell([r["handoff_rate"] for r in runs]),
+                        f"{np.nanmean([r['handoff_speed'] for r in runs]):.2f}",
+                        f"{np.nanmean([r['handoff_distance'] for r in runs]):.2f}",
+                    ]
+                )
+            )  # fmt: skip
         sources = sorted({r["initial_states_from"] for runs in rows.values() for r in runs})
         lines += ["", f"Skill 2's initial states from: {', '.join(sources)}.", ""]
         chain_figure(rows, figures / "chain.png")

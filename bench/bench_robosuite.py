@@ -54,6 +54,8 @@ import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entry, trained  # noqa: E402
 from bench.lib.curves import at, on_grid  # noqa: E402
+from bench.lib.markdown import head as table_head  # noqa: E402
+from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import load_dataset  # noqa: E402
@@ -483,7 +485,7 @@ def task_rows(
         renamed = [s for s, r in runs if r is not None and r.renamed]
         runs = [r for _, r in runs if r is not None]
         if not runs:
-            lines.append(f"| {arm.label} | " + " | ".join(["not run yet"] * (len(marks) + 3 + len(LEVELS))) + " |")
+            lines.append(table_row([arm.label, *["not run yet"] * (len(marks) + len(LEVELS) + 3)]))
             continue
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
         data, reached = [r.curve for r in runs], [r.reached for r in runs]
@@ -511,16 +513,11 @@ def task_rows(
         if renamed:
             which = ", ".join(map(str, renamed))
             status += f", seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name"
-        lines.append(f"| {arm.label} ({count}{status}) | " + " | ".join(cells) + " |")
+        lines.append(table_row([f"{arm.label} ({count}{status})", *cells]))
         curves.append((arm.label, data))
     levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
-    head = " | ".join([*(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final"])
-    table = [
-        f"| {task} | {head} | env steps/s / updates/s |",
-        "|---" * (len(marks) + 3 + len(LEVELS)) + "|",
-        *lines,
-    ]
-    return table, curves
+    head = [*(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final"]
+    return [*table_head([task, *head, "env steps/s / updates/s"]), *lines], curves
 
 
 def figure(task: str, curves: list, scale: Scale, path: Path) -> None:

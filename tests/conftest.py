@@ -17,6 +17,8 @@ if "PYTEST_XDIST_WORKER" in os.environ:  # `make test`'s workers fill the cores 
 from forked import MODULE, run_forked  # noqa: E402 - after the thread count, which the fork server inherits
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # the benchmarks' package: `python -m pytest` from the root finds it, bare `pytest` not
+    sys.path.insert(0, str(ROOT))
 SHIPPED = ROOT / "datasets" / "maze-medium-expert.mcap"
 ENV = "maze:umaze?distractors=2"  # the tiny dataset's env, with its fixed start
 # learners small enough for a test to train in seconds

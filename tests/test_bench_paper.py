@@ -3,7 +3,6 @@ the chain's handoff works with two scripted skills."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -15,19 +14,14 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-if importlib.util.find_spec("bench") is None:  # `python -m pytest` from the root finds it; bare `pytest` does not
-    spec = importlib.util.spec_from_file_location("bench", ROOT / "bench" / "__init__.py")
-    sys.modules["bench"] = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(sys.modules["bench"])
-
-from bench import bench_paper  # noqa: E402
-from bench.lib.cache import CACHE_VARIABLE, cache_root, entry, run_key  # noqa: E402
-from bench.lib.rewards import true_distance  # noqa: E402
-from tdrp_cli.envs import make_env  # noqa: E402
-from tdrp_cli.envs.maze import MazeLayout  # noqa: E402
-from tdrp_cli.rl.presets import MAZE  # noqa: E402
-from tdrp_cli.rl.train import TrainConfig  # noqa: E402
-from tdrp_cli.rollout import episode_seed, rollout  # noqa: E402
+from bench import bench_paper
+from bench.lib.cache import CACHE_VARIABLE, cache_root, entry, run_key
+from bench.lib.rewards import true_distance
+from tdrp_cli.envs import make_env
+from tdrp_cli.envs.maze import MazeLayout
+from tdrp_cli.rl.presets import MAZE
+from tdrp_cli.rl.train import TrainConfig
+from tdrp_cli.rollout import episode_seed, rollout
 
 
 def table_rows(text: str, heading: str) -> dict[str, list[str]]:

@@ -12,6 +12,8 @@ import time
 
 from conftest import ROOT
 
+from bench.lib.markdown import malformed
+
 
 def _bench(tmp_path, *args):
     env = {**os.environ, "TDRP_BENCH_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
@@ -34,8 +36,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         "PPO (Table 3), sparse reward (1 seed)",
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
-    widths = {line.count("|") for line in text.splitlines() if line.startswith("| ")}
-    assert len(widths) == 1, widths  # every row as wide as the header, the arms not run too
+    assert not malformed(text)  # every row as wide as the header, its separator and the arms not run too
     # and their reward models not built: the paper's loss fits an encoder no run asked for
     encoders = {p.name.split("-")[1] for p in (tmp_path / "cache" / "robosuite" / "encoders").glob("*.pt")}
     assert encoders == {"qrl"}, encoders  # qrl, qrl-play and qrl-object
