@@ -18,8 +18,8 @@ with z = z_phi(s), so the chain rule gives grad_phi pi = grad_z pi * grad_phi z_
 What is done here, and why:
 - z takes the state only, z_phi(s), not (s, a): in EM the weight is an input of the policy, so it
   must be known before the action is drawn. (As I read the paper's EM section, and so does the
-  third-party PyTorch re-implementation CAI23sbP/BIPARS; my search tool could show me only the
-  paper's abstract and introduction, so the form above is the paper's argument as I know it.)
+  third-party PyTorch re-implementation CAI23sbP/BIPARS; only the paper's abstract and
+  introduction were at hand, so the form above is the paper's argument as I know it.)
 - The policy sees z: `WeightedObservation` appends z_phi(s) to every observation (and to
   `terminal_observation`, which PPO bootstraps time-outs with); its value head sees it too.
 - Q_true is replaced by the true advantage A_true = Q_true - V_true(s), a baseline that leaves the
