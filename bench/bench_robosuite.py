@@ -83,10 +83,11 @@ class Arm:
     key: str  # cache prefix and report id
     label: str
     algo: str  # ppo | sac
-    reward: str  # sparse | dense | a reward model (ENCODER_OF: model, model-tdrp, model-play, model-object)
+    reward: str  # sparse | dense | a reward model (ENCODER_OF's keys: model, model-tdrp, model-object, ...)
     seeds: int | None = None  # None: the task's seeds
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
     support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
+    bipars: str | None = None  # `train --shaping bipars --bipars-f` with this f (PPO only): z_phi learns its weight
 
 
 ARMS = (
@@ -132,6 +133,38 @@ ARMS = (
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
     Arm("ppo-sparse", "PPO (Table 3), sparse reward", "ppo", "sparse"),
     Arm("sac-model-tdrp", "SAC, reward model (paper's loss)", "sac", "model-tdrp", seeds=1),
+    # the paper's other baselines (issue 15), one seed each, in the recipe that opened the door with
+    # qrl (the object state, guarded by the demos): only the representation differs from that arm
+    *(
+        Arm(
+            f"sac-model-object-support-{method}",
+            f"SAC, reward model ({method} on the object state, guarded by the demos)",
+            "sac",
+            f"model-object-{method}",
+            seeds=1,
+            support=True,
+        )
+        for method in ("mlr", "dreamer")
+    ),
+    # BiPaRS is a training mode on PPO: its given shaping f is that guarded qrl reward model's, and
+    # the PPO arm with that reward model at a fixed weight (z = 1) is beside it
+    Arm(
+        "ppo-model-object-support",
+        "PPO (Table 3), reward model (qrl on the object state, guarded by the demos)",
+        "ppo",
+        "model-object",
+        seeds=1,
+        support=True,
+    ),
+    Arm(
+        "ppo-bipars-object-support",
+        "PPO (Table 3), BiPaRS on that reward model (a learned weight z_phi)",
+        "ppo",
+        "model-object",
+        seeds=1,
+        support=True,
+        bipars="model",
+    ),
 )
 
 
@@ -216,6 +249,7 @@ ENCODER_OF = {
     "model-object": ("qrl-object", "qrl", False, (ROBOT_STATE,)),
     # the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
     "model-object-grip": ("qrl-object-grip", "qrl", False, ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")),
+    **{f"model-object-{m}": (f"{m}-object", m, False, (ROBOT_STATE,)) for m in ("mlr", "dreamer")},
 }
 
 
@@ -249,8 +283,10 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     online = {}
     if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
         online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos_of(root, task, scale))]}}
+    shaping = {"shaping": "bipars", "bipars_options": {"f": arm.bipars}} if arm.bipars else {}
     return {
         **online,
+        **shaping,
         "env": env_of(task, scale, dense=arm.reward == "dense"),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",

@@ -24,6 +24,7 @@ def _bench(tmp_path, *args):
 def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     results = tmp_path / "ROBOSUITE.md"
     arms = "sac-model,sac-model-play,sac-model-object-support,sac-dense,ppo-sparse"
+    arms += ",sac-model-object-support-dreamer,ppo-bipars-object-support"  # a baseline encoder, BiPaRS
     proc = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = results.read_text()
@@ -34,15 +35,18 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         "SAC, reward model (qrl on the object state, guarded by the demos) (1 seed)",
         "SAC, robosuite's dense reward (1 seed)",
         "PPO (Table 3), sparse reward (1 seed)",
+        "SAC, reward model (dreamer on the object state, guarded by the demos) (1 seed)",
+        "PPO (Table 3), BiPaRS on that reward model (a learned weight z_phi) (1 seed)",
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
     assert not malformed(text)  # every row as wide as the header, its separator and the arms not run too
     # and their reward models not built: the paper's loss fits an encoder no run asked for
     encoders = {p.name.split("-")[1] for p in (tmp_path / "cache" / "robosuite" / "encoders").glob("*.pt")}
-    assert encoders == {"qrl"}, encoders  # qrl, qrl-play and qrl-object
+    assert encoders == {"qrl", "dreamer"}, encoders  # qrl, qrl-play, qrl-object and dreamer-object
     assert (tmp_path / "results" / "robosuite-door.png").read_bytes()[:4] == b"\x89PNG"
     # where the reward-model arm's policy ends, in its distance and off the demos, and its picture
-    for model in ("qrl", "qrl on demos and random play", "qrl on the object state, guarded by the demos"):
+    models = ("qrl", "qrl on demos and random play", "qrl on the object state, guarded by the demos")
+    for model in (*models, "dreamer on the object state, guarded by the demos"):
         head = f"- SAC, reward model ({model}), seed 0, final:"
         (stall,) = [line for line in text.splitlines() if line.startswith(head)]
         assert "of 3 succeed" in stall and "from the nearest demo state" in stall, stall
@@ -52,7 +56,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     again = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert again.returncode == 0, again.stderr[-3000:]
     assert time.perf_counter() - started < 60  # every demo set, encoder, run and evaluation came from the cache
-    assert again.stdout.count("(0 s)") == 5, again.stdout
+    assert again.stdout.count("(0 s)") == 7, again.stdout
 
     # a run cut off (interrupted, to resume) is reported as far as it got, marked as under way
     (run,) = (tmp_path / "cache" / "robosuite" / "runs").glob("Door-sac-dense-seed0-*")
