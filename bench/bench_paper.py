@@ -29,7 +29,6 @@ RESULTS.md and its PNGs, on a machine whose cache is empty too. `--smoke` runs e
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -47,7 +46,7 @@ import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, curve_and_seconds, kept_beside, trained  # noqa: E402
 from bench.lib.cache import fitted as cached_fit  # noqa: E402
-from bench.lib.curves import at, first_reach, on_grid, reach_cell  # noqa: E402
+from bench.lib.curves import at, final_weights, first_reach, on_grid, reach_cell, weights_cell  # noqa: E402
 from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
@@ -242,13 +241,6 @@ def ppo(
     )  # fmt: skip
 
 
-def final_weights(run: RunDir) -> dict[str, float]:
-    """A BiPaRS run's z_phi at its last update: the mean and spread over that rollout's states."""
-    with open(run.progress, newline="") as stream:
-        rows = [r for r in csv.DictReader(stream) if r.get("bipars/z_mean")]
-    return {"z_mean": float(rows[-1]["bipars/z_mean"]), "z_std": float(rows[-1]["bipars/z_std"])}
-
-
 def shaping_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None) -> dict:
     spec = MAZES[tag]
     train_data = dataset(out, random_start(spec), scale.train_episodes, 0, f"{tag}-train")
@@ -281,7 +273,7 @@ def shaping_part(out: Path, tag: str, scale: Scale, arms: set[str] | None = None
             curves.append(curve)
             seconds.append(run_seconds)
             if shaping:
-                weights.append(final_weights(run))
+                weights.append(final_weights(run.progress))
         marks = [m for m in (50_000, 100_000, 300_000) if m <= scale.steps] or [scale.steps]
         rows[label] = {
             "success": {str(m): [at(c, m) for c in curves] for m in marks},
@@ -468,10 +460,7 @@ def shaping_section(tag: str, rows: dict, figures: Path) -> list[str]:
             "",
             "BiPaRS's learned weight z_phi (starting at 1: the given shaping as it is) at its last "
             "update, mean and spread over that rollout's states, per seed: "
-            + "; ".join(
-                f"{label} " + ", ".join(f"{w['z_mean']:.2f} ± {w['z_std']:.2f}" for w in weights)
-                for label, weights in weighted.items()
-            )
+            + "; ".join(f"{label} " + weights_cell(weights) for label, weights in weighted.items())
             + ". bipars euclid: f is the raw-state Euclidean distance to the goal states; "
             "bipars qrl: f is qrl's reward model's shaping (z = 1 is the qrl row).",
         ]

@@ -53,7 +53,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entry, trained  # noqa: E402
-from bench.lib.curves import at, on_grid  # noqa: E402
+from bench.lib.curves import at, final_weights, on_grid, weights_cell  # noqa: E402
 from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
@@ -361,6 +361,7 @@ class _Started:
     speed: dict | None = None  # run_speed's
     recorded: bool = False
     renamed: bool = False  # recorded under another name of the same arm and seed (`_recorded_as`)
+    weights: dict | None = None  # a BiPaRS run's z_phi at its last update (final_weights)
 
     @property
     def reached(self) -> float:
@@ -369,12 +370,14 @@ class _Started:
 
     def to_record(self) -> dict:
         curve = {k: [float(v) for v in values] for k, values in self.curve.items()}
-        return {"curve": curve, "summary": self.summary, "evaluation": self.evaluation, "speed": self.speed}
+        entry = {"curve": curve, "summary": self.summary, "evaluation": self.evaluation, "speed": self.speed}
+        return entry | ({"weights": self.weights} if self.weights else {})
 
     @classmethod
     def from_record(cls, name: str, entry: dict, renamed: bool = False) -> _Started:
         curve = {k: np.asarray(v, dtype=float) for k, v in entry["curve"].items()}
-        return cls(name, curve, entry["summary"], entry["evaluation"], entry.get("speed"), True, renamed)
+        figures = entry["summary"], entry["evaluation"], entry.get("speed")
+        return cls(name, curve, *figures, recorded=True, renamed=renamed, weights=entry.get("weights"))
 
 
 def run_speed(run: RunDir) -> dict | None:
@@ -436,7 +439,8 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
             return _Started.from_record(name, record[name])
         return _recorded_as(record, _prefix(task, arm, seed))
     evaluation = evaluations(root, task, run, scale) if finished is not None else None
-    started = _Started(name, curve, finished, evaluation, run_speed(run))
+    weights = final_weights(run.progress) if arm.bipars and run.progress.is_file() else None
+    started = _Started(name, curve, finished, evaluation, run_speed(run), weights=weights)
     if name not in record or _Started.from_record(name, record[name]).reached <= started.reached:
         record[name] = started.to_record()
     return started
@@ -514,7 +518,7 @@ def task_rows(
     reads and fills the run record); the arms not `begun` are rows of "not run yet"."""
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
-    lines, curves = [], []
+    lines, curves, weighted = [], [], []
     for arm in (a for a in arms if scale.seeds_of(task, a)):
         seeds = range(scale.seeds_of(task, arm)) if arm in begun else []
         runs = [(s, _started(root, task, arm, s, scale, models, record)) for s in seeds]
@@ -551,9 +555,18 @@ def task_rows(
             status += f", seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name"
         lines.append(table_row([f"{arm.label} ({count}{status})", *cells]))
         curves.append((arm.label, data))
+        if any(r.weights for r in runs):
+            weighted.append(f"{arm.label}: {weights_cell([r.weights for r in runs if r.weights])}")
     levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
     head = [*(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final"]
-    return [*table_head([task, *head, "env steps/s / updates/s"]), *lines], curves
+    table = [*table_head([task, *head, "env steps/s / updates/s"]), *lines]
+    if weighted:
+        table += [
+            "",
+            "BiPaRS's learned weight z_phi (starting at 1: the given shaping as it is) at its last update, mean and "
+            "spread over that rollout's states, per seed: " + "; ".join(weighted) + ".",
+        ]
+    return table, curves
 
 
 def figure(task: str, curves: list, scale: Scale, path: Path) -> None:

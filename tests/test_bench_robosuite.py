@@ -40,6 +40,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     }, rows
     assert "not run yet" in text  # the arms not asked for are listed, not invented
     assert not malformed(text)  # every row as wide as the header, its separator and the arms not run too
+    assert "BiPaRS's learned weight z_phi" in text and "PPO (Table 3), BiPaRS on that reward model (a learned" in text
     # and their reward models not built: the paper's loss fits an encoder no run asked for
     encoders = {p.name.split("-")[1] for p in (tmp_path / "cache" / "robosuite" / "encoders").glob("*.pt")}
     assert encoders == {"qrl", "dreamer"}, encoders  # qrl, qrl-play, qrl-object and dreamer-object

@@ -3,7 +3,9 @@ success_rate, ...), and the table cells the benchmarks print them in."""
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -48,3 +50,18 @@ def per_seed(values: Sequence[float], width: int = 6) -> str:
 def reach_cell(reach: Sequence[float]) -> str:
     """first_reach over seeds: `120k / never / 80k`."""
     return " / ".join("never" if np.isnan(r) else f"{r / 1000:.0f}k" for r in reach)
+
+
+def final_weights(progress: Path) -> dict[str, float] | None:
+    """A BiPaRS run's z_phi at its last update, from its progress.csv: the mean and spread over that
+    rollout's states (None before its first update)."""
+    with open(progress, newline="") as stream:
+        rows = [r for r in csv.DictReader(stream) if r.get("bipars/z_mean")]
+    if not rows:
+        return None
+    return {"z_mean": float(rows[-1]["bipars/z_mean"]), "z_std": float(rows[-1]["bipars/z_std"])}
+
+
+def weights_cell(weights: Sequence[dict]) -> str:
+    """Each seed's final_weights, as the reports print them."""
+    return ", ".join(f"{w['z_mean']:.2f} ± {w['z_std']:.2f}" for w in weights)
