@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, curve_and_seconds, kept_beside, trained  # noqa: E402
 from bench.lib.cache import fitted as cached_fit  # noqa: E402
-from bench.lib.curves import at, final_weights, first_reach, on_grid, reach_cell, weights_cell  # noqa: E402
+from bench.lib.curves import at, final_weights, first_reach, on_grid, reach_cell, seeds_cell, weights_cell  # noqa: E402
 from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.rewards import reward_model, true_distance  # noqa: E402
@@ -383,10 +383,6 @@ def chain_part(out: Path, scale: Scale) -> dict:
 
 def fmt(value: float) -> str:
     return "-" if value is None or np.isnan(value) else f"{value:.3f}"
-
-
-def seeds_cell(values: list[float]) -> str:
-    return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})"
 
 
 def success_figure(rows: dict, title: str, path: Path) -> None:

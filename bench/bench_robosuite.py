@@ -53,7 +53,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entry, trained  # noqa: E402
-from bench.lib.curves import at, final_weights, on_grid, weights_cell  # noqa: E402
+from bench.lib.curves import at, final_weights, on_grid, seeds_cell, weights_cell  # noqa: E402
 from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
@@ -493,16 +493,12 @@ def _steps(values: list[float], reached: list[float]) -> str:
     )
 
 
-def _rates(values: list[float]) -> str:
-    return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})" if values else "-"
-
-
 def _rates_at(curves: list[dict], reached: list[float], mark: int) -> str:
     """Success at `mark` env steps: the mean and each seed's once every seed has reached it; before
     that each seed's that has, and for the others their last figure and where (no mean: it would
     mix the two)."""
     if min(reached) >= mark:
-        return _rates([at(c, mark) for c in curves])
+        return seeds_cell([at(c, mark) for c in curves])
     if max(reached) < mark:
         return "not reached yet"
     return " / ".join(
@@ -536,7 +532,7 @@ def task_rows(
         cells = [_rates_at(data, reached, m) for m in marks]
         cells += [_steps([first_at(c, level) for c in data], reached) for level in LEVELS]
         cells += (
-            [_rates([e.get("best", 0.0) for e in evals]), _rates([e.get("final", 0.0) for e in evals])]
+            [seeds_cell([e.get("best", 0.0) for e in evals]), seeds_cell([e.get("final", 0.0) for e in evals])]
             if evals
             else ["after the run", "after the run"]
         )

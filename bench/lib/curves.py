@@ -47,6 +47,11 @@ def per_seed(values: Sequence[float], width: int = 6) -> str:
     return f"{np.mean(values):{width}.0%} " + "/".join(f"{v:.0%}" for v in values)
 
 
+def seeds_cell(values: Sequence[float]) -> str:
+    """`mean (v0/v1/...)` as percentages: a report's cell of one figure over seeds; "-" for none."""
+    return f"{np.mean(values):.0%} ({'/'.join(f'{v:.0%}' for v in values)})" if len(values) else "-"
+
+
 def reach_cell(reach: Sequence[float]) -> str:
     """first_reach over seeds: `120k / never / 80k`."""
     return " / ".join("never" if np.isnan(r) else f"{r / 1000:.0f}k" for r in reach)
