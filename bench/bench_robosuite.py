@@ -514,6 +514,8 @@ def task_rows(
     reads and fills the run record); the arms not `begun` are rows of "not run yet"."""
     steps = scale.steps_of(task)
     marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
+    levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
+    head = [task, *(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final", "env steps/s / updates/s"]
     lines, curves, weighted = [], [], []
     for arm in (a for a in arms if scale.seeds_of(task, a)):
         seeds = range(scale.seeds_of(task, arm)) if arm in begun else []
@@ -521,7 +523,7 @@ def task_rows(
         renamed = [s for s, r in runs if r is not None and r.renamed]
         runs = [r for _, r in runs if r is not None]
         if not runs:
-            lines.append(table_row([arm.label, *["not run yet"] * (len(marks) + len(LEVELS) + 3)]))
+            lines.append(table_row([arm.label, *["not run yet"] * (len(head) - 1)]))
             continue
         # a run still under way (interrupted, to be resumed) shows what it has reached, and no more
         data, reached = [r.curve for r in runs], [r.reached for r in runs]
@@ -553,9 +555,7 @@ def task_rows(
         curves.append((arm.label, data))
         if any(r.weights for r in runs):
             weighted.append(f"{arm.label}: {weights_cell([r.weights for r in runs if r.weights])}")
-    levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
-    head = [*(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final"]
-    table = [*table_head([task, *head, "env steps/s / updates/s"]), *lines]
+    table = [*table_head(head), *lines]
     if weighted:
         table += [
             "",
