@@ -253,7 +253,7 @@ def play_encoder_of(root: Path, seed: int, scale: Scale, play: str = PLAY, cache
     return fitted(root, f"layout{seed}-{play}", data, config, cached_only)
 
 
-# the distance figures whose rank correlation with the qrl arms' success the report gives
+# the qrl figures every distance row has (those of each encoder, DISTANCE_FIGURES, below)
 PREDICTORS = ("qrl_descent", "qrl_goal_set_descent", "qrl_start_progress", "qrl_start_climb", "qrl_spearman_goal")
 # each play arm's encoder, as its distance figures are named in a row, and the figures it is judged
 # by; a distance row without one of these is made again (from the cached encoders), the play ones
@@ -272,13 +272,14 @@ def plays_of(arms) -> list[str]:
     return [p for p in PLAY_ENCODERS if any(reward_of(a) == p for a in arms)]
 
 
-# a distance row's figures from each encoder's eval-encoder report: row key suffix -> report key
+# a distance row's figures from each encoder's eval-encoder report: row key suffix -> (report key,
+# how the report names it)
 DISTANCE_FIGURES = {
-    "spearman_goal": "encoder_truth_spearman_goal",
-    "descent": "encoder_descent",
-    "goal_set_descent": "encoder_goal_set_descent",
-    "start_progress": "encoder_start_progress",
-    "start_climb": "encoder_start_climb",
+    "descent": ("encoder_descent", "descent"),
+    "goal_set_descent": ("encoder_goal_set_descent", "goal-set descent"),
+    "start_progress": ("encoder_start_progress", "start progress"),
+    "start_climb": ("encoder_start_climb", "start climb"),
+    "spearman_goal": ("encoder_truth_spearman_goal", "Spearman to the goal"),
 }
 
 
@@ -294,7 +295,7 @@ def distance_row(root: Path, seed: int, scale: Scale, plays: list[str]) -> dict:
         encoders[PLAY_ENCODERS[play]] = play_encoder_of(root, seed, scale, play)
     for name, (encoder, seconds) in encoders.items():
         report = evaluate(encoder, held, layout)
-        row |= {f"{name}_{key}": report[figure] for key, figure in DISTANCE_FIGURES.items()}
+        row |= {f"{name}_{key}": report[figure] for key, (figure, _) in DISTANCE_FIGURES.items()}
         row[f"{name}_fit_seconds"] = seconds
         row["xy_descent"], row["true_descent"] = report["xy_descent"], report["true_descent"]
     return row
@@ -415,16 +416,31 @@ def _figure(d: dict, key: str, spec: str) -> str:
     return format(d[key], spec) if key in d else "not measured"
 
 
+def encoder_figures_of(arm: str) -> str | None:
+    """The name under which a distance row keeps the figures of the encoder an arm's reward is made
+    from (`qrl`, `qrl_play_ig`, ...); None for an arm without one (raw, true) or whose encoder the
+    distance part does not measure."""
+    reward = reward_of(arm)
+    if reward in (PLAY_IG_POTENTIAL, PLAY_IG_SUPPORT):
+        return PLAY_ENCODERS[PLAY_IGNORING]
+    if reward in PLAY_ENCODERS:
+        return PLAY_ENCODERS[reward]
+    return "qrl" if reward in ("qrl", ONLINE, QRL_SUPPORT) else None
+
+
 def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> None:
+    """bench/LAYOUTS.md from the rows store: each layout's distance figures, each arm's success per
+    layout, their distribution, the issue's targets counted, which distance figure predicts the
+    PPO outcome, and the landscapes (`root`: the cache holding each layout's encoders)."""
     distances, shaping = with_unmeasured(scale, rows), rows["shaping"]
     if not distances:
         raise SystemExit(f"{out}: nothing to report: the rows store has no distance or shaping row yet")
     run = {r["arm"] for r in shaping}
-    arms = [a for a in ARMS if a in run]  # columns for the arms with a run
-    by = {(r["layout"], r["arm"], r["seed"]): r for r in shaping}
-    seeds_of = {
-        (r["layout"], r["arm"]): sorted(s for (lay, a, s) in by if lay == r["layout"] and a == r["arm"])
-        for r in shaping
+    arms = [a for a in ARMS if a in run]
+    runs_of = {
+        (d["layout"], arm): sorted((r for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm), key=_seed)
+        for d in distances
+        for arm in arms
     }
     text = [
         "# Shaping over generated layouts",
@@ -441,66 +457,27 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         f"100-episode success during the run, and best.zip evaluated on {scale.evaluations} deterministic episodes "
         f'and on {scale.evaluations} sampled as training samples (`evaluate --stochastic`; "sampled"): a policy '
         "whose mean action presses into a wall can still succeed in training, where gSDE's noise, redrawn at "
-        "each rollout, moves it off.",
+        "each rollout, moves it off. Where an arm has several seeds, a cell gives their mean and each seed's "
+        "figure in brackets.",
         "",
-        "Climb from the start (`eval-encoder`'s start climb): over the points reached from the start without the "
-        "distance to the goal set rising above its start value, the deepest false minimum: how high, in units of "
-        "the start's distance, the distance must rise from its floor to reach the goal by the lowest pass; 0 when "
-        "from everywhere there some path to the goal only descends. Play: qrl fitted on the "
-        f"demos plus {scale.play_episodes} random-policy episodes from random starts (`collect --policy random`), "
-        "the goal set still the demos'. ig (`fit-encoder --ignore-episode-constants`): the encoder blind to the "
-        "columns no episode changes, here the goal PointMaze draws once per episode; the play encoders read that "
-        "draw as an episode's name, and their figures below (eval-encoder's, the goal at the cell's centre, the "
-        "goal set from the held-out episodes) swing with it.",
+        "Distance figures (`eval-encoder`, to the goal at rest unless named): descent, the share of the free "
+        "space from which steepest descent on the distance reaches the goal cell; start climb: over the points "
+        "reached from the start without the distance to the goal set rising above its start value, the deepest "
+        "false minimum, how high (in units of the start's distance) the distance must rise from its floor to "
+        "reach the goal by the lowest pass; 0 when from everywhere there some path to the goal only descends. "
+        f"Play: qrl fitted on the demos plus {scale.play_episodes} random-policy episodes from random starts "
+        "(`collect --policy random`), the goal set still the demos'. ig (`fit-encoder "
+        "--ignore-episode-constants`): the encoder blind to the columns no episode changes, here the goal "
+        "PointMaze draws once per episode, which the play encoders otherwise read as an episode's name.",
         "",
-        "## Per layout",
+        "Arms: " + "; ".join(f"`{a}`: {ARM_LABELS[a]}" for a in arms) + "." if arms else "Arms: none run yet.",
         "",
-        *table_head(
-            [
-                "layout", "path / line", "qrl Spearman", "qrl descent", "qrl climb from the start",
-                *(f"{PLAY_LABELS[p]}: descent / climb" for p in PLAY_ENCODERS),
-                "tdrp descent", "x-y descent",
-                *(f"{ARM_LABELS[a]}: end / best / eval / sampled" for a in arms),
-            ]
-        ),  # fmt: skip
+        *_distance_table(distances),
+        *_shaping_tables(distances, arms, runs_of),
+        *_distributions(distances, shaping, arms),
+        *_targets(distances, shaping, arms, runs_of),
+        *_predictions(distances, shaping, arms),
     ]
-    for d in distances:
-        cells = []
-        for arm in arms:
-            runs = [by[(d["layout"], arm, s)] for s in seeds_of.get((d["layout"], arm), [])]
-            nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
-            cells.append(
-                " / ".join(_pct([r[k] for r in runs]) if all(k in r for r in runs) else "-" for k in FIGURES)
-                + (f" ({', '.join(nan)})" if nan else "")
-                if runs
-                else "not run"
-            )
-        played = [
-            f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f}"
-            if f"{name}_descent" in d
-            else ("not fitted" if "qrl_descent" in d else "not measured")
-            for name in PLAY_ENCODERS.values()
-        ]
-        text.append(
-            table_row(
-                [
-                    d["layout"], f"{d['ratio']:.2f}", _figure(d, "qrl_spearman_goal", ".3f"),
-                    _figure(d, "qrl_descent", ".2f"), _figure(d, "qrl_start_climb", ".2f"), *played,
-                    _figure(d, "tdrp_descent", ".2f"), _figure(d, "xy_descent", ".2f"), *cells,
-                ]
-            )
-        )  # fmt: skip
-    text += ["", "## Distribution over layouts", ""]
-    for key, label in (
-        ("qrl_descent", "qrl descent"),
-        *((f"{PLAY_ENCODERS[p]}_descent", f"{PLAY_LABELS[p]} descent") for p in PLAY_ENCODERS),
-        ("tdrp_descent", "tdrp descent"),
-        ("xy_descent", "x-y descent"),
-        ("qrl_start_climb", "qrl climb from the start"),
-        *((f"{PLAY_ENCODERS[p]}_start_climb", f"{PLAY_LABELS[p]} climb") for p in PLAY_ENCODERS),
-    ):
-        text += _distribution_line(label, [d[key] for d in distances if key in d], climb=key.endswith("climb"))
-    text += _outcomes(distances, shaping)
     measured = [d for d in distances if "qrl_descent" in d]
     if measured:  # the landscapes need each layout's encoder, fitted by the distance part
         png = out.parent / "results" / "layouts-grid.png"
@@ -519,16 +496,86 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
     print(f"wrote {out}")
 
 
-def _distribution_line(label: str, values: list, climb: bool) -> list[str]:
-    """One figure over the layouts: median, worst, and on how many it is good (descent >= 0.9,
-    where higher is better; a climb below 0.01, where lower is)."""
-    if not values:
+def _seed(row: dict) -> int:
+    return row["seed"]
+
+
+def _played_encoders(distances: list) -> list[str]:
+    """The play encoders (PLAY_ENCODERS) with figures on at least one layout."""
+    return [p for p, name in PLAY_ENCODERS.items() if any(f"{name}_descent" in d for d in distances)]
+
+
+def _distance_table(distances: list) -> list[str]:
+    plays = _played_encoders(distances)
+    text = [
+        "## Distance, per layout",
+        "",
+        *table_head(
+            [
+                "layout",
+                "path / line",
+                "qrl: Spearman to the goal",
+                "qrl: descent",
+                "qrl: start climb",
+                *(f"{PLAY_LABELS[p]}: descent / start climb" for p in plays),
+                "tdrp: descent",
+                "x-y: descent",
+            ]
+        ),  # fmt: skip
+    ]
+    for d in distances:
+        played = [
+            f"{d[f'{name}_descent']:.2f} / {d[f'{name}_start_climb']:.2f}"
+            if f"{name}_descent" in d
+            else ("not fitted" if "qrl_descent" in d else "not measured")
+            for name in (PLAY_ENCODERS[p] for p in plays)
+        ]
+        text.append(
+            table_row(
+                [
+                    d["layout"], f"{d['ratio']:.2f}", _figure(d, "qrl_spearman_goal", ".3f"),
+                    _figure(d, "qrl_descent", ".2f"), _figure(d, "qrl_start_climb", ".2f"), *played,
+                    _figure(d, "tdrp_descent", ".2f"), _figure(d, "xy_descent", ".2f"),
+                ]
+            )
+        )  # fmt: skip
+    return text
+
+
+def _shaping_tables(distances: list, arms: list, runs_of: dict) -> list[str]:
+    """The last-100-episode success of every arm on every layout (one glance), then each arm's
+    four figures on each layout."""
+    if not arms:
         return []
-    if climb:
-        worst, good = f"{max(values):.3f}", f"below 0.01 on {sum(v < 0.01 for v in values)}"
-        return [f"- {label}: median {np.median(values):.3f}, worst {worst}, {good} of {len(values)}"]
-    worst, good = f"{min(values):.2f}", f">= 0.9 on {sum(v >= 0.9 for v in values)}"
-    return [f"- {label}: median {np.median(values):.2f}, worst {worst}, {good} of {len(values)}"]
+    text = [
+        "",
+        "## Shaping, per layout",
+        "",
+        "Success over the last 100 training episodes:",
+        "",
+        *table_head(["layout", *(f"`{a}`" for a in arms)]),
+    ]
+    for d in distances:
+        cells = [_pct([r["final"] for r in runs_of[(d["layout"], a)]]) if runs_of[(d["layout"], a)] else "not run"
+                 for a in arms]  # fmt: skip
+        text.append(table_row([d["layout"], *cells]))
+    text += [
+        "",
+        "Each run's figures (end: the last 100 training episodes; best: the best 100 during the run; "
+        "evaluated and sampled: best.zip's episodes):",
+        "",
+        *table_head(["layout", "arm", "seeds", "end", "best", "evaluated", "sampled"]),
+    ]
+    for d in distances:
+        for arm in arms:
+            runs = runs_of[(d["layout"], arm)]
+            if not runs:
+                continue
+            nan = [f"NaN at {r['diverged_at'] // 1000}k" for r in runs if r.get("diverged_at") is not None]
+            figures = [_pct([r[k] for r in runs]) if all(k in r for r in runs) else "-" for k in FIGURES]
+            seeds = ", ".join(str(r["seed"]) for r in runs) + (f" ({', '.join(nan)})" if nan else "")
+            text.append(table_row([d["layout"], f"`{arm}`", seeds, *figures]))
+    return text
 
 
 def _per_layout(distances: list, shaping: list, arm: str, key: str) -> np.ndarray:
@@ -555,92 +602,146 @@ def _seed_spread(shaping: list, key: str) -> float:
 # the success figures that measure the policy training measured: the last 100 training episodes,
 # and best.zip sampled as training samples
 SUCCESS_FIGURES = ("final", "sampled")
+# what a descent figure must reach, and a climb stay below, to count as good on a layout
+GOOD_DESCENT, GOOD_CLIMB, SOLVED = 0.9, 0.01, 0.5
 
 
-def _outcomes(distances: list, shaping: list) -> list[str]:
-    """Each arm's distribution over layouts, the comparisons between arms, and how well each
-    distance figure predicts the learned-reward arms' success."""
-    text = []
-    outcome = {}
-    for arm in ARMS:
-        evaluations = {key: _per_layout(distances, shaping, arm, key) for key in EVALUATIONS}
-        outcome[arm] = evaluations["evaluated"]
-        for key, values in evaluations.items():
+def _distributions(distances: list, shaping: list, arms: list) -> list[str]:
+    """Each distance figure and each arm's success over the layouts: median, worst, how many good."""
+    text = [
+        "",
+        "## Distribution over layouts",
+        "",
+        *table_head(["figure", "layouts", "median", "worst", "good on"]),
+    ]
+    encoders = [("qrl", "qrl"), *((PLAY_ENCODERS[p], PLAY_LABELS[p]) for p in _played_encoders(distances))]
+    for name, label in (*encoders, ("tdrp", "tdrp"), ("xy", "x-y")):
+        for suffix in ("descent", "start_climb"):
+            values = [d[f"{name}_{suffix}"] for d in distances if f"{name}_{suffix}" in d]
+            if not values:
+                continue
+            if suffix == "descent":
+                cells = [f"{np.median(values):.2f}", f"{min(values):.2f}",
+                         f"{sum(v >= GOOD_DESCENT for v in values)} (>= {GOOD_DESCENT})"]  # fmt: skip
+            else:
+                cells = [f"{np.median(values):.3f}", f"{max(values):.3f}",
+                         f"{sum(v < GOOD_CLIMB for v in values)} (< {GOOD_CLIMB})"]  # fmt: skip
+            text.append(table_row([f"{label}: {DISTANCE_FIGURES[suffix][1]}", len(values), *cells]))
+    for arm in arms:
+        for key in (*SUCCESS_FIGURES, "evaluated"):
+            values = _per_layout(distances, shaping, arm, key)
             done = values[~np.isnan(values)]
             if len(done):
                 text.append(
-                    f"- {ARM_LABELS[arm]}, {FIGURE_NAMES[key]}: median {np.median(done):.0%}, worst {done.min():.0%}, "
-                    f"solved (>= 50%) on {int((done >= 0.5).sum())} of {len(done)}"
-                )
+                    table_row(
+                        [f"`{arm}`: {FIGURE_NAMES[key]} success", len(done), f"{np.median(done):.0%}",
+                         f"{done.min():.0%}", f"{int((done >= SOLVED).sum())} (solved, >= {SOLVED:.0%})"]
+                    )
+                )  # fmt: skip
     spread = {key: _seed_spread(shaping, key) for key in FIGURE_NAMES}
     if any(np.isfinite(v) for v in spread.values()):
-        text.append(
-            "- seed-to-seed spread (the widest max - min of one arm on one layout over its seeds, where an "
-            f"arm has 3 or more): last-100-episode {spread['final']:.0%}, best.zip evaluated "
-            f"{spread['evaluated']:.0%}, sampled {spread['sampled']:.0%}; a difference inside it is not a result"
-        )
-    for family in FAMILIES:
-        which = "PPO as the maze preset has it" if not family else "PPO" + FAMILY_LABELS[family]
+        text += [
+            "",
+            "Seed-to-seed spread (the widest max - min of one arm on one layout over its seeds, where an arm "
+            f"has 3 or more): last-100-episode {spread['final']:.0%}, best.zip evaluated {spread['evaluated']:.0%}, "
+            f"sampled {spread['sampled']:.0%}. A difference inside it is not a result.",
+        ]
+    return text
+
+
+def _separated(runs_of: dict, layout: int, above: str, below: str, key: str) -> bool:
+    """Whether every seed of arm `above` beats every seed of arm `below` on a layout, each with 3
+    seeds or more: a difference that seeds alone did not make."""
+    a, b = ([r[key] for r in runs_of.get((layout, arm), []) if key in r] for arm in (above, below))
+    return len(a) >= 3 and len(b) >= 3 and min(a) > max(b)
+
+
+def _targets(distances: list, shaping: list, arms: list, runs_of: dict) -> list[str]:
+    """Issue 17's shaping targets counted for each learned-reward arm against the raw and the
+    true-distance arm of its learner family, on the layouts where all three ran."""
+    learned = [a for a in arms if reward_of(a) not in ("raw", "true")]
+    rows = []
+    for arm in learned:
+        family = family_of(arm)
+        if "raw" + family not in arms or "true" + family not in arms:
+            continue
         for key in (*SUCCESS_FIGURES, "evaluated"):
-            name = FIGURE_NAMES[key]
-            raw, qrl, true = (_per_layout(distances, shaping, r + family, key) for r in REWARDS)
-            ok = ~np.isnan(qrl) & ~np.isnan(raw) & ~np.isnan(true)
+            ours, raw, true = (_per_layout(distances, shaping, a, key) for a in (arm, "raw" + family, "true" + family))
+            ok = ~np.isnan(ours) & ~np.isnan(raw) & ~np.isnan(true)
             if not ok.any():
                 continue
-            weak = ok & (raw < 0.5)
-            beats = int((qrl[weak] > raw[weak]).sum())
-            margin = spread[key] if np.isfinite(spread[key]) else 0.0
-            clear = int((qrl[weak] > raw[weak] + margin).sum())
-            solvable = ok & (true > 0)  # where the ceiling itself gets somewhere
-            half = int((qrl[solvable] >= 0.5 * true[solvable]).sum())
-            text += [
-                f"- {which}, {name} success (mean over seeds): where raw PPO stays below 50% "
-                f"({int(weak.sum())} layouts) the reward model is above it on {beats}, by more than the "
-                f"seed spread on {clear}; of the {int(solvable.sum())} layouts where the true distance "
-                f"succeeds at all, it reaches half of that arm's success or more on {half}",
-            ]
-    for reward in REWARDS:
-        for family in FAMILIES[1:]:
-            plain, other = outcome[reward], outcome[reward + family]
-            both = ~np.isnan(plain) & ~np.isnan(other)
-            if both.any():
-                text.append(
-                    f"- {_REWARD_LABELS[reward]}{FAMILY_LABELS[family]} against plain: better on "
-                    f"{int((other[both] > plain[both]).sum())}, worse on {int((other[both] < plain[both]).sum())}, "
-                    f"level on {int((other[both] == plain[both]).sum())} of {int(both.sum())} layouts (best.zip "
-                    "evaluated)"
+            weak, solvable = ok & (raw < SOLVED), ok & (true > 0)
+            layouts = np.array([d["layout"] for d in distances])
+            apart = sum(_separated(runs_of, lay, arm, "raw" + family, key) for lay in layouts[weak])
+            rows.append(
+                table_row(
+                    [
+                        f"`{arm}`", FIGURE_NAMES[key], int(ok.sum()), int(weak.sum()),
+                        int((ours[weak] > raw[weak]).sum()), apart, int(solvable.sum()),
+                        int((ours[solvable] >= 0.5 * true[solvable]).sum()),
+                    ]
                 )
-    return text + _predictions(distances, shaping)
-
-
-def _predictions(distances: list, shaping: list) -> list[str]:
-    """How well each distance figure predicts the learned-reward arms' success: its rank
-    correlation over layouts, with the deterministic and with the training success."""
-    text = []
-    for arm in (*(r + family for family in FAMILIES for r in ("qrl", ONLINE)), *(p + CLIPPED for p in PLAY_ENCODERS)):
-        if arm not in ARMS:
-            continue
-        # an arm is judged by the figures of its own encoder (the online arm starts from qrl's)
-        figures = play_predictors(reward_of(arm)) if reward_of(arm) in PLAY_ENCODERS else PREDICTORS
-        for key in ("evaluated", *SUCCESS_FIGURES):
-            name = FIGURE_NAMES[key]
-            success = _per_layout(distances, shaping, arm, key)
-            ok = ~np.isnan(success) & np.array([set(figures) <= set(d) for d in distances], dtype=bool)
-            if ok.sum() < 2:
-                continue
-            text += [
-                "",
-                f"Rank correlation (Spearman, over layouts) of each distance figure with the {arm} arm's "
-                f"{name} success:",
-                "",
+            )  # fmt: skip
+    if not rows:
+        return []
+    return [
+        "",
+        "## Against the targets",
+        "",
+        "On the layouts where the arm, raw PPO and the true distance of the same learner family all ran (means "
+        "over seeds): where raw PPO stays below 50%, on how many the arm is above it, and on how many every "
+        "seed of it is above every seed of raw (3 seeds or more each); where the true distance succeeds at all, "
+        "on how many the arm reaches half of its success or more.",
+        "",
+        *table_head(
+            [
+                "arm",
+                "success",
+                "layouts",
+                "raw below 50% on",
+                "above raw on",
+                "every seed above raw's on",
+                "true above 0% on",
+                "half of true or more on",
             ]
-            if np.ptp(success[ok]) == 0:
-                text.append(f"- undefined: the arm's success is {success[ok][0]:.0%} on every layout run")
+        ),  # fmt: skip
+        *rows,
+    ]
+
+
+def _predictions(distances: list, shaping: list, arms: list) -> list[str]:
+    """How well each distance figure of an arm's own encoder predicts the arm's success: the rank
+    correlation over layouts (Spearman), with each success figure."""
+    rows = []
+    for arm in arms:
+        name = encoder_figures_of(arm)
+        if name is None:
+            continue
+        for key in ("evaluated", *SUCCESS_FIGURES):
+            success = _per_layout(distances, shaping, arm, key)
+            ok = ~np.isnan(success) & np.array([f"{name}_descent" in d for d in distances], dtype=bool)
+            if ok.sum() < 3:
                 continue
-            for figure in figures:
-                figure_values = np.array([d.get(figure, np.nan) for d in distances])[ok]
-                text.append(f"- {figure}: {spearman(figure_values, success[ok]):.2f}")
-    return text
+            if np.ptp(success[ok]) == 0:
+                cells = [f"undefined: {success[ok][0]:.0%} on every layout"] * len(DISTANCE_FIGURES)
+            else:
+                cells = []
+                for suffix in DISTANCE_FIGURES:
+                    values = np.array([d.get(f"{name}_{suffix}", np.nan) for d in distances])[ok]
+                    cells.append(f"{spearman(values, success[ok]):.2f}" if not np.isnan(values).any() else "-")
+            rows.append(table_row([f"`{arm}`", FIGURE_NAMES[key], int(ok.sum()), *cells]))
+    text = ["", "## Does a distance figure predict the outcome?", ""]
+    if not rows:
+        return [*text, "Not yet: a rank correlation needs 3 layouts or more measured where a learned reward ran."]
+    return [
+        *text,
+        "The rank correlation over layouts (Spearman) between each figure of the arm's own encoder and the "
+        "arm's success: a figure that predicts failure ranks with it (descent positively, the climb "
+        "negatively).",
+        "",
+        *table_head(["arm", "success", "layouts", *(label for _, label in DISTANCE_FIGURES.values())]),
+        *rows,
+    ]
 
 
 def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: Path) -> None:

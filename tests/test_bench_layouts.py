@@ -20,6 +20,12 @@ def _bench(tmp_path, *args):
     return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
 
 
+def _layout_rows(text: str, section: str) -> list[list[str]]:
+    """The cells of the rows naming a layout in the tables of one `## section` of the report."""
+    (body,) = [part for part in text.split("\n## ") if part.startswith(section)]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in body.splitlines() if line.startswith("| 900")]
+
+
 # slow: the suite must stay well inside CI's 20 minutes on 2 cores (make test-slow runs it)
 @pytest.mark.slow
 def test_smoke_run_reports_every_layout_and_arm(tmp_path):
@@ -27,11 +33,14 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = (tmp_path / "LAYOUTS.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| 900")]
-    assert [row.split("|")[1].strip() for row in rows] == ["9001", "9002"]
-    # end / best / eval / sampled of the eight default arms each
-    assert all(row.count("%") == 32 for row in rows), rows
-    assert "qrl + play climb" in text
-    assert "Rank correlation" in text and "solved (>= 50%)" in text
+    assert [row[0] for row in _layout_rows(text, "Distance")] == ["9001", "9002"]
+    summary, runs = _layout_rows(text, "Shaping")[:2], _layout_rows(text, "Shaping")[2:]
+    # the eight default arms' last-100-episode success on each layout, then each run's four figures
+    assert [row[0] for row in summary] == ["9001", "9002"] and all(len(row) == 9 for row in summary), summary
+    assert all(cell.endswith("%") for row in summary for cell in row[1:]), summary
+    assert len(runs) == 16 and all(cell.endswith("%") for row in runs for cell in row[3:]), runs
+    assert "qrl + play: start climb" in text and "solved, >= 50%" in text
+    assert "## Against the targets" in text and "## Does a distance figure predict the outcome?" in text
     assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
     again = _bench(tmp_path, "--parts", "report")
     assert again.returncode == 0 and "layout 9001" not in again.stdout  # nothing trained again
@@ -71,10 +80,10 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     store.write_text(json.dumps(kept | {"distance": []}))
     proc = _bench(tmp_path, "--parts", "report")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    table = [line for line in (tmp_path / "LAYOUTS.md").read_text().splitlines() if line.startswith("| 900")]
-    assert [row.split("|")[1].strip() for row in table] == ["9001", "9002"]
-    assert all("not measured" in row and "%" in row for row in table), table
     report = (tmp_path / "LAYOUTS.md").read_text()
+    table = _layout_rows(report, "Distance")
+    assert [row[0] for row in table] == ["9001", "9002"] and all("not measured" in row for row in table), table
+    assert [row[0] for row in _layout_rows(report, "Shaping")[:2]] == ["9001", "9002"]
     store.write_text(json.dumps({"distance": [], "shaping": []}))
     proc = _bench(tmp_path, "--parts", "report")
     assert proc.returncode != 0 and "nothing to report" in proc.stderr
