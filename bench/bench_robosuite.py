@@ -533,8 +533,10 @@ def task_rows(
         updates = [r.speed["updates_per_s"] for r in runs if r.speed and r.speed["updates_per_s"] is not None]
         cells = [_rates_at(data, reached, m) for m in marks]
         cells += [_steps([first_at(c, level) for c in data], reached) for level in LEVELS]
+        # evaluated once a run has finished: while others are under way, say whose figure it is
+        finished = "" if len(evals) == len(runs) else f", {len(evals)} finished of {len(runs)}"
         cells += (
-            [seeds_cell([e.get("best", 0.0) for e in evals]), seeds_cell([e.get("final", 0.0) for e in evals])]
+            [seeds_cell([e.get(k, 0.0) for e in evals]) + finished for k in ("best", "final")]
             if evals
             else ["after the run", "after the run"]
         )
