@@ -750,7 +750,7 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
     count = len(distances)
     cols = min(count, 5)
     rows = -(-count // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows + 0.5), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows + 1.2), squeeze=False)
     for ax in axes.flat[count:]:
         ax.axis("off")
     markers = {
@@ -812,16 +812,17 @@ def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: 
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(
-        "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star\n"
-        "where each arm's best policy ended its evaluation episodes (filled: success): raw PPO white circle, "
-        "qrl reward red square, true distance gold triangle;\nsquashed silver, magenta, orange; narrow grey, cyan, "
-        "yellow-green; clipped black, blue, dark orange plus; online lime (narrow), spring green (clipped) diamond;\n"
-        "qrl on demos and random play (clipped) red cross, the same ignoring episode constants purple cross;\n"
-        "qrl ignoring episode constants (clipped) purple plus, play ig in potential form purple triangle,\n"
-        "play, position only, lime cross; guarded by the data (`shape --support`): qrl blue, play ig purple hexagon",
+        "qrl distance to the goal at rest per layout (bright: near the goal); start: cyan diamond, goal: star; "
+        "where each arm's best policy ended its deterministic evaluation episodes (filled: success)",
         fontsize=9,
     )
-    fig.tight_layout()
+    ran = [a for a in ARMS if any(r["arm"] == a for r in shaping)]
+    handles = [
+        plt.Line2D([], [], ls="", marker=markers[a][0], markeredgecolor=markers[a][1], markerfacecolor="none")
+        for a in ran
+    ]
+    fig.legend(handles, [f"{a}: {ARM_LABELS[a]}" for a in ran], loc="lower center", fontsize=8, ncol=2, frameon=False)
+    fig.tight_layout(rect=(0, 0.03 * (1 + len(ran) // 2), 1, 0.97))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
