@@ -478,6 +478,11 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         *_targets(distances, shaping, arms, runs_of),
         *_predictions(distances, shaping, arms),
     ]
+    if arms:
+        bars = out.parent / "results" / "layouts-success.png"
+        bars.parent.mkdir(parents=True, exist_ok=True)
+        success_figure(distances, arms, runs_of, bars)
+        text += ["", f"![each arm's success on each layout, every seed a dot](results/{bars.name})"]
     measured = [d for d in distances if "qrl_descent" in d]
     if measured:  # the landscapes need each layout's encoder, fitted by the distance part
         png = out.parent / "results" / "layouts-grid.png"
@@ -742,6 +747,31 @@ def _predictions(distances: list, shaping: list, arms: list) -> list[str]:
         *table_head(["arm", "success", "layouts", *(label for _, label in DISTANCE_FIGURES.values())]),
         *rows,
     ]
+
+
+def success_figure(distances: list, arms: list, runs_of: dict, path: Path) -> None:
+    """Each arm's last-100-episode success on each layout: a bar at the mean over seeds, each
+    seed a dot on it (the spread is the point: one seed is no result)."""
+    layouts = [d["layout"] for d in distances]
+    width = 0.8 / len(arms)
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.1 * len(layouts) * (1 + len(arms) / 6)), 4.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, arm in enumerate(arms):
+        x = np.arange(len(layouts)) + (k - (len(arms) - 1) / 2) * width
+        seeds = [[r["final"] for r in runs_of[(lay, arm)]] for lay in layouts]
+        means = [np.mean(v) if v else np.nan for v in seeds]
+        ax.bar(x, means, width, color=colours[k % len(colours)], alpha=0.75, label=ARM_LABELS[arm])
+        for xi, values in zip(x, seeds, strict=True):
+            ax.plot([xi] * len(values), values, "o", color="black", ms=2.5)
+    ax.set_xticks(np.arange(len(layouts)), [str(lay) for lay in layouts])
+    ax.set_xlabel("layout (maze:random?seed=N)")
+    ax.set_ylabel("success, last 100 training episodes")
+    ax.set_ylim(0, 1.02)
+    ax.set_title("PPO on each generated layout: the mean over seeds (bar) and each seed (dot)", fontsize=10)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def grid_figure(root: Path, scale: Scale, distances: list, shaping: list, path: Path) -> None:

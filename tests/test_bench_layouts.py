@@ -41,7 +41,9 @@ def test_smoke_run_reports_every_layout_and_arm(tmp_path):
     assert len(runs) == 16 and all(cell.endswith("%") for row in runs for cell in row[3:]), runs
     assert "qrl + play: start climb" in text and "solved, >= 50%" in text
     assert "## Against the targets" in text and "## Does a distance figure predict the outcome?" in text
-    assert (tmp_path / "results" / "layouts-grid.png").read_bytes()[:4] == b"\x89PNG"
+    assert all(
+        (tmp_path / "results" / f"layouts-{png}.png").read_bytes()[:4] == b"\x89PNG" for png in ("grid", "success")
+    )
     again = _bench(tmp_path, "--parts", "report")
     assert again.returncode == 0 and "layout 9001" not in again.stdout  # nothing trained again
     # a store from before the sampled evaluation: its rows are made again from the runs, not retrained
