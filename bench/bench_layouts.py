@@ -56,7 +56,7 @@ from tdrp_cli.eval.metrics import evaluate, goal_centres, maze_truth  # noqa: E4
 from tdrp_cli.eval.plots import Landscape, plot_landscapes  # noqa: E402
 from tdrp_cli.goals import goal_distance  # noqa: E402
 from tdrp_cli.reward.shape import guarded  # noqa: E402
-from tdrp_cli.rl.presets import MAZE, SQUASHED_MEAN_CLIP, LearnerPreset  # noqa: E402
+from tdrp_cli.rl.presets import MAZE, SQUASHED_NARROW, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
 from tdrp_cli.rollout import TrainedPolicy, episode_seed, rollout  # noqa: E402
 
@@ -167,7 +167,7 @@ FAMILY_SETTINGS = {
     "": {},
     SQUASHED: {"squash": True, "clip_mean": 0.0},
     NARROW: {"squash": True, "log_std_init": -1.0, "clip_mean": 0.0},
-    CLIPPED: {"squash": True, "log_std_init": -1.0, "clip_mean": SQUASHED_MEAN_CLIP},
+    CLIPPED: SQUASHED_NARROW,
 }
 
 

@@ -179,9 +179,7 @@ def fitted(
     return cached_fit(out, name, data, config)
 
 
-def arm_encoder(
-    out: Path, tag: str, arm: tuple[str, str, int], demos: Dataset, scale: Scale
-) -> tuple[Encoder, float]:
+def arm_encoder(out: Path, tag: str, arm: tuple[str, str, int], demos: Dataset, scale: Scale) -> tuple[Encoder, float]:
     """An encoder arm's (label, method, step) encoder on a maze: on its `demos`, or for a PLAY_ARMS
     one on its demos and its random play (`play_episodes` random-policy episodes from random starts)."""
     label, method, step = arm
@@ -577,8 +575,10 @@ def main() -> None:
     orders = {"distance": lambda: [a[0] for a in encoder_arms()], "shaping": shaping_labels}
     known = {name for order in orders.values() for label in order() for name in (label, slug(label))}
     if arms is not None and arms - known:
-        parser.error(f"--arms: no row {', '.join(sorted(arms - known))}; rows: {', '.join(map(slug, shaping_labels()))}"
-                     f" and the ablation's {', '.join(slug(f'tdrp step={s}') for s in ABLATION)}")
+        parser.error(
+            f"--arms: no row {', '.join(sorted(arms - known))}; rows: {', '.join(map(slug, shaping_labels()))}"
+            f" and the ablation's {', '.join(slug(f'tdrp step={s}') for s in ABLATION)}"
+        )
     for tag in args.mazes.split(","):
         for part, run in (("distance", distance_part), ("shaping", shaping_part)):
             if part in parts:

@@ -66,7 +66,7 @@ from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
 from tdrp_cli.reward.presets import TABLE_2, start_scaled_lambda  # noqa: E402
 from tdrp_cli.reward.shape import guarded  # noqa: E402
-from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, LearnerPreset  # noqa: E402
+from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, SQUASHED_NARROW, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
 from tdrp_cli.rl.train import versions  # noqa: E402
 
@@ -88,6 +88,7 @@ class Arm:
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
     support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
     bipars: str | None = None  # `train --shaping bipars --bipars-f` with this f (PPO only): z_phi learns its weight
+    squash: bool = False  # PPO as `train --squash --log-std-init -1` (the maze's remedy, SQUASHED_NARROW)
 
 
 ARMS = (
@@ -155,6 +156,18 @@ ARMS = (
         "model-object",
         seeds=1,
         support=True,
+    ),
+    # that arm and the sparse one ended at 0% with the policy's std still at 1.0 and its mean past the
+    # action bounds in a quarter to a third of the demos' states' action dimensions, the failure
+    # PPO's plain Gaussian had on the generated mazes (bench/LAYOUTS.md); squashed, as they are
+    Arm(
+        "ppo-model-object-support-squash",
+        "PPO (Table 3, squashed), reward model (qrl on the object state, guarded by the demos)",
+        "ppo",
+        "model-object",
+        seeds=1,
+        support=True,
+        squash=True,
     ),
     Arm(
         "ppo-bipars-object-support",
@@ -280,6 +293,8 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
 
 def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None = None) -> dict:
     learner = scale.sac if arm.algo == "sac" else scale.ppo
+    if arm.squash:
+        learner = learner.with_overrides(**SQUASHED_NARROW)
     online = {}
     if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
         online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos_of(root, task, scale))]}}

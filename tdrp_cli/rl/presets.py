@@ -260,6 +260,9 @@ PAPER = PPOPreset()  # Table 3 (robosuite)
 # Measured on maze:medium (see bench/bench_shaping.py): Table 3 but a larger learning rate and
 # rollouts, and the default value-loss weight; the point mass needs far fewer samples than an arm.
 MAZE = PPOPreset(n_steps=64, learning_rate=3e-4, vf_coef=0.5)
+# `train --squash --log-std-init -1` (the mean clipped by default): the settings that made PPO learn on
+# the generated mazes, where its plain Gaussian's mean drifted past the action bounds (bench/LAYOUTS.md)
+SQUASHED_NARROW = {"squash": True, "log_std_init": -1.0, "clip_mean": SQUASHED_MEAN_CLIP}
 # SB3's defaults but learning after 1,000 random steps (SB3: 100) and one env.
 SAC_DEFAULT = SACPreset()
 # robosuite's benchmark (rlkit SAC): batch 128, 1 gradient step per env step, 256-256 nets.
