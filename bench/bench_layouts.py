@@ -474,9 +474,9 @@ def report(root: Path, scale: Scale, rows: dict, out: Path, command: str) -> Non
         "",
         *_distance_table(distances),
         *_shaping_tables(distances, arms, runs_of),
-        *_distributions(distances, shaping, arms),
-        *_targets(distances, shaping, arms, runs_of),
-        *_predictions(distances, shaping, arms),
+        *_distributions(distances, arms, runs_of),
+        *_targets(distances, arms, runs_of),
+        *_predictions(distances, arms, runs_of),
     ]
     if arms:
         bars = out.parent / "results" / "layouts-success.png"
@@ -583,24 +583,16 @@ def _shaping_tables(distances: list, arms: list, runs_of: dict) -> list[str]:
     return text
 
 
-def _per_layout(distances: list, shaping: list, arm: str, key: str) -> np.ndarray:
+def _per_layout(distances: list, runs_of: dict, arm: str, key: str) -> np.ndarray:
     """An arm's `key` figure (evaluated, final) per layout, the mean over seeds; NaN where not run."""
-    return np.array(
-        [
-            np.mean([r.get(key, np.nan) for r in shaping if r["layout"] == d["layout"] and r["arm"] == arm] or [np.nan])
-            for d in distances
-        ]
-    )
+    return np.array([np.mean([r.get(key, np.nan) for r in runs_of[(d["layout"], arm)]] or [np.nan]) for d in distances])
 
 
-def _seed_spread(shaping: list, key: str) -> float:
+def _seed_spread(runs_of: dict, key: str) -> float:
     """The widest max - min of `key` over the seeds of one arm on one layout, among those run with
     3 seeds or more (NaN if none): how far apart seeds alone put a figure."""
-    groups: dict[tuple, list[float]] = {}
-    for r in shaping:
-        if key in r:
-            groups.setdefault((r["layout"], r["arm"]), []).append(r[key])
-    spreads = [max(v) - min(v) for v in groups.values() if len(v) >= 3]
+    groups = [[r[key] for r in runs if key in r] for runs in runs_of.values()]
+    spreads = [max(v) - min(v) for v in groups if len(v) >= 3]
     return max(spreads) if spreads else float("nan")
 
 
@@ -611,7 +603,7 @@ SUCCESS_FIGURES = ("final", "sampled")
 GOOD_DESCENT, GOOD_CLIMB, SOLVED = 0.9, 0.01, 0.5
 
 
-def _distributions(distances: list, shaping: list, arms: list) -> list[str]:
+def _distributions(distances: list, arms: list, runs_of: dict) -> list[str]:
     """Each distance figure and each arm's success over the layouts: median, worst, how many good."""
     text = [
         "",
@@ -634,7 +626,7 @@ def _distributions(distances: list, shaping: list, arms: list) -> list[str]:
             text.append(table_row([f"{label}: {DISTANCE_FIGURES[suffix][1]}", len(values), *cells]))
     for arm in arms:
         for key in (*SUCCESS_FIGURES, "evaluated"):
-            values = _per_layout(distances, shaping, arm, key)
+            values = _per_layout(distances, runs_of, arm, key)
             done = values[~np.isnan(values)]
             if len(done):
                 text.append(
@@ -643,7 +635,7 @@ def _distributions(distances: list, shaping: list, arms: list) -> list[str]:
                          f"{done.min():.0%}", f"{int((done >= SOLVED).sum())} (solved, >= {SOLVED:.0%})"]
                     )
                 )  # fmt: skip
-    spread = {key: _seed_spread(shaping, key) for key in FIGURE_NAMES}
+    spread = {key: _seed_spread(runs_of, key) for key in FIGURE_NAMES}
     if any(np.isfinite(v) for v in spread.values()):
         text += [
             "",
@@ -661,22 +653,22 @@ def _separated(runs_of: dict, layout: int, above: str, below: str, key: str) -> 
     return len(a) >= 3 and len(b) >= 3 and min(a) > max(b)
 
 
-def _targets(distances: list, shaping: list, arms: list, runs_of: dict) -> list[str]:
+def _targets(distances: list, arms: list, runs_of: dict) -> list[str]:
     """Issue 17's shaping targets counted for each learned-reward arm against the raw and the
     true-distance arm of its learner family, on the layouts where all three ran."""
     learned = [a for a in arms if reward_of(a) not in ("raw", "true")]
+    layouts = np.array([d["layout"] for d in distances])
     rows = []
     for arm in learned:
         family = family_of(arm)
         if "raw" + family not in arms or "true" + family not in arms:
             continue
         for key in (*SUCCESS_FIGURES, "evaluated"):
-            ours, raw, true = (_per_layout(distances, shaping, a, key) for a in (arm, "raw" + family, "true" + family))
+            ours, raw, true = (_per_layout(distances, runs_of, a, key) for a in (arm, "raw" + family, "true" + family))
             ok = ~np.isnan(ours) & ~np.isnan(raw) & ~np.isnan(true)
             if not ok.any():
                 continue
             weak, solvable = ok & (raw < SOLVED), ok & (true > 0)
-            layouts = np.array([d["layout"] for d in distances])
             apart = sum(_separated(runs_of, lay, arm, "raw" + family, key) for lay in layouts[weak])
             rows.append(
                 table_row(
@@ -714,7 +706,7 @@ def _targets(distances: list, shaping: list, arms: list, runs_of: dict) -> list[
     ]
 
 
-def _predictions(distances: list, shaping: list, arms: list) -> list[str]:
+def _predictions(distances: list, arms: list, runs_of: dict) -> list[str]:
     """How well each distance figure of an arm's own encoder predicts the arm's success: the rank
     correlation over layouts (Spearman), with each success figure."""
     rows = []
@@ -723,7 +715,7 @@ def _predictions(distances: list, shaping: list, arms: list) -> list[str]:
         if name is None:
             continue
         for key in ("evaluated", *SUCCESS_FIGURES):
-            success = _per_layout(distances, shaping, arm, key)
+            success = _per_layout(distances, runs_of, arm, key)
             ok = ~np.isnan(success) & np.array([f"{name}_descent" in d for d in distances], dtype=bool)
             if ok.sum() < 3:
                 continue
