@@ -9,9 +9,12 @@ where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a
 - SAC with the sparse reward, with the reward model, and with robosuite's hand-written dense reward
   (`reward_shaping=True`): a reward learned from demos against one written by hand;
 - PPO (the paper's Table 3 preset) with the sparse reward and with the reward model;
-- SAC with a reward model from the paper's loss (`--method tdrp`), one seed;
-- SAC with the two answers to the offline model's false minimum on Door, one seed each: the model
-  updated online (Algorithm 1), and qrl fitted on the demos beside random play from their starts.
+- SAC with a reward model from the paper's loss (`--method tdrp`), and from the paper's other
+  baselines (mlr, dreamer; BiPaRS on PPO), one seed each;
+- on Door, the reward models tried on the way to the one that opened the door (README): the model
+  updated online (Algorithm 1), qrl fitted on the demos beside random play from their starts, on
+  the object state alone, with the gripper's opening. The tasks after Door run the issue's arms
+  with the reward model in the recipe that worked there (`ARMS_AFTER_DOOR`).
 
 Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
 then the mean), env steps to the first success, to 50% and to 80% (the target), deterministic
@@ -75,7 +78,24 @@ TASKS = ("Door", "Lift", "NutAssemblySquare", "Wipe", "TwoArmPegInHole")
 # The paper's other tasks, after Door and Lift: the reward model against the sparse reward, SAC,
 # one seed, a smaller budget.
 SMALLER = {"NutAssemblySquare", "Wipe", "TwoArmPegInHole"}
-SMALLER_ARMS = ("sac-model", "sac-sparse")
+# The reward model the tasks after Door run: the recipe that opened the door (qrl on the object
+# state, guarded by the demos), after the full state's qrl parked SAC at a false minimum each time
+# (README); the arms Door ran to find it are Door's alone.
+RECIPE = "sac-model-object-support"
+# Each task's arms after Door (Door runs every arm): on Lift the issue's set, with the reward model
+# in that recipe for SAC and PPO, and the paper's loss in it too; on the smaller tasks the reward
+# model and the sparse reward.
+ARMS_AFTER_DOOR = {
+    "Lift": (
+        RECIPE,
+        "sac-sparse",
+        "sac-dense",
+        "ppo-model-object-support",
+        "ppo-sparse",
+        "sac-model-object-support-tdrp",
+    ),
+    **{task: (RECIPE, "sac-sparse") for task in SMALLER},
+}
 
 
 @dataclass(frozen=True)
@@ -83,7 +103,7 @@ class Arm:
     key: str  # cache prefix and report id
     label: str
     algo: str  # ppo | sac
-    reward: str  # sparse | dense | a reward model (ENCODER_OF's keys: model, model-tdrp, model-object, ...)
+    reward: str  # sparse | dense | a reward model (ENCODER_OF's keys: model, model-play, model-object, ...)
     seeds: int | None = None  # None: the task's seeds
     online: bool = False  # the encoder keeps training on the demos and the policy's episodes (Algorithm 1)
     support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
@@ -133,19 +153,18 @@ ARMS = (
     Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
     Arm("ppo-sparse", "PPO (Table 3), sparse reward", "ppo", "sparse"),
-    Arm("sac-model-tdrp", "SAC, reward model (paper's loss)", "sac", "model-tdrp", seeds=1),
-    # the paper's other baselines (issue 15), one seed each, in the recipe that opened the door with
-    # qrl (the object state, guarded by the demos): only the representation differs from that arm
+    # the paper's loss, and its other baselines (issue 15), one seed each, in the recipe that opened
+    # the door with qrl (the object state, guarded by the demos): only the representation differs
     *(
         Arm(
             f"sac-model-object-support-{method}",
-            f"SAC, reward model ({method} on the object state, guarded by the demos)",
+            f"SAC, reward model ({label} on the object state, guarded by the demos)",
             "sac",
             f"model-object-{method}",
             seeds=1,
             support=True,
         )
-        for method in ("mlr", "dreamer")
+        for method, label in (("tdrp", "the paper's loss"), ("mlr", "mlr"), ("dreamer", "dreamer"))
     ),
     # BiPaRS is a training mode on PPO: its given shaping f is that guarded qrl reward model's, and
     # the PPO arm with that reward model at a fixed weight (z = 1) is beside it
@@ -203,7 +222,7 @@ class Scale:
     ppo: LearnerPreset = PAPER
 
     def seeds_of(self, task: str, arm: Arm) -> int:
-        if task in SMALLER and arm.key not in SMALLER_ARMS:
+        if arm.key not in ARMS_AFTER_DOOR.get(task, (arm.key,)):
             return 0
         return arm.seeds or (self.seeds or {"Door": 3}).get(task, 1)
 
@@ -257,12 +276,11 @@ def play_of(root: Path, task: str, scale: Scale) -> Path:
 # columns it ignores: `fit-encoder --ignore-columns` entries)
 ENCODER_OF = {
     "model": ("qrl", "qrl", False, ()),
-    "model-tdrp": ("tdrp", "tdrp", False, ()),
     "model-play": ("qrl-play", "qrl", True, ()),
     "model-object": ("qrl-object", "qrl", False, (ROBOT_STATE,)),
     # the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
     "model-object-grip": ("qrl-object-grip", "qrl", False, ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")),
-    **{f"model-object-{m}": (f"{m}-object", m, False, (ROBOT_STATE,)) for m in ("mlr", "dreamer")},
+    **{f"model-object-{m}": (f"{m}-object", m, False, (ROBOT_STATE,)) for m in ("tdrp", "mlr", "dreamer")},
 }
 
 

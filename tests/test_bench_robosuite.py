@@ -134,3 +134,15 @@ def test_success_at_a_mark_some_seeds_have_not_reached_has_no_mean():
     assert _rates_at(curves, [72_000, 120_000, 110_000], 60_000) == "80% (100%/90%/50%)"
     assert _rates_at(curves, [72_000, 120_000, 110_000], 200_000) == "not reached yet"
     assert _rates_at(curves, [float("inf"), 120_000, 110_000], 100_000) == "80% (100%/90%/50%)"  # finished: all it will
+
+
+def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it():
+    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, RECIPE, TASKS, Scale
+
+    known = {a.key: a for a in ARMS}
+    assert set(ARMS_AFTER_DOOR) == set(TASKS) - {"Door"}
+    for task, keys in ARMS_AFTER_DOOR.items():
+        assert set(keys) <= set(known), task  # a misspelt key would drop its arm without a word
+        ran = {a.key for a in ARMS if Scale().seeds_of(task, a)}
+        assert ran == set(keys) and RECIPE in ran, task
+    assert all(Scale().seeds_of("Door", a) for a in ARMS)  # Door runs every arm
