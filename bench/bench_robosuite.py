@@ -451,9 +451,19 @@ def read_run_record(results: Path) -> dict:
 
 
 def write_run_record(results: Path, record: dict) -> None:
+    """The record, each run's summary with its files named as in its run directory: the record is
+    committed beside the report, and the cache's absolute paths are this machine's alone."""
+    for entry in record.values():
+        if entry.get("summary"):
+            entry["summary"] = {k: _in_run_dir(v) for k, v in entry["summary"].items()}
     path = run_record_path(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomically(path, json.dumps(record, sort_keys=True) + "\n")
+
+
+def _in_run_dir(value):
+    """An absolute path's name (a run's policy, best policy, checkpoint, its directory); else the value."""
+    return Path(value).name if isinstance(value, str) and Path(value).is_absolute() else value
 
 
 def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: dict, record: dict) -> _Started | None:

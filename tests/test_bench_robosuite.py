@@ -77,6 +77,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     # recorded under another name of its arm and seed (its reward model keyed otherwise) is kept too
     shutil.rmtree(tmp_path / "cache" / "robosuite" / "runs")
     record_path = tmp_path / "results" / "robosuite-runs.json"
+    assert str(tmp_path) not in record_path.read_text()  # committed beside the report: no path of this machine
     record = json.loads(record_path.read_text())
     (dense,) = [name for name in record if name.startswith("Door-sac-dense-seed0-")]
     record["Door-sac-dense-seed0-0123456789ab"] = record.pop(dense)
