@@ -4,7 +4,7 @@ learn faster than its sparse reward? (The paper's Figure 4, on this machine.)
 Per task: expert demonstrations recorded by `collect` (the scripted expert) from perturbed starts
 (`initialization_noise`, radians on the robot's initial joints), the default encoder
 (qrl, step 25) fitted on them, its goal set, and a reward model (lambda from the paper's Table 2
-where it has the task, else lambda * d(s_0) = 0.5 as for the maze). Arms, each a `train` run:
+on Door, else lambda * d(s_0) = 0.5 as for the maze: `TABLE_2_HERE`). Arms, each a `train` run:
 
 - SAC with the sparse reward, with the reward model, and with robosuite's hand-written dense reward
   (`reward_shaping=True`): a reward learned from demos against one written by hand;
@@ -67,7 +67,7 @@ from tdrp_cli.envs import parse_env_spec  # noqa: E402
 from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
 from tdrp_cli.goals import make_goals  # noqa: E402
 from tdrp_cli.reward.model import RewardModel  # noqa: E402
-from tdrp_cli.reward.presets import TABLE_2, start_scaled_lambda  # noqa: E402
+from tdrp_cli.reward.presets import start_scaled_lambda  # noqa: E402
 from tdrp_cli.reward.shape import guarded  # noqa: E402
 from tdrp_cli.rl.presets import PAPER, SAC_ROBOSUITE, SQUASHED_NARROW, LearnerPreset  # noqa: E402
 from tdrp_cli.rl.run_dir import RunDir  # noqa: E402
@@ -78,6 +78,12 @@ TASKS = ("Door", "Lift", "NutAssemblySquare", "Wipe", "TwoArmPegInHole")
 # The paper's other tasks, after Door and Lift: the reward model against the sparse reward, SAC,
 # one seed, a smaller budget.
 SMALLER = {"NutAssemblySquare", "Wipe", "TwoArmPegInHole"}
+# The tasks whose lambda is the paper's Table 2: Door, where with qrl on the object state it puts
+# lambda * d(s_0) at 0.35 and opened the door. Table 2's values are the paper's encoder's scale:
+# with qrl they put Wipe's at 0.058, NutAssemblySquare's at 0.022 and TwoArmPegInHole's at 0.0017,
+# 6 to 200 times weaker than Door's, so the other tasks take the maze's rule, lambda * d(s_0) = 0.5
+# (README).
+TABLE_2_HERE = ("Door",)
 # The reward model the tasks after Door run: the recipe that opened the door (qrl on the object
 # state, guarded by the demos), after the full state's qrl parked SAC at a false minimum each time
 # (README); the arms Door ran to find it are Door's alone.
@@ -286,7 +292,7 @@ ENCODER_OF = {
 
 def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[str, RewardModel]:
     """The task's reward models that `arms` use, by encoder method, made as `fit-encoder`, `goals`,
-    `shape` make them: lambda from Table 2 where it has the task, else the maze's rule,
+    `shape` make them: lambda from Table 2 on the tasks of `TABLE_2_HERE`, else the maze's rule,
     lambda * d(s_0) = 0.5."""
     encoders = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
     if not encoders:
@@ -301,7 +307,7 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_columns=columns)
         encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)
         goals = make_goals(encoder, data)  # the demos' successes and starts, as `tdrp goals demos.mcap`
-        preset = task if task in TABLE_2 else None
+        preset = task if task in TABLE_2_HERE else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
         models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
         if any(a.support and ENCODER_OF[a.reward][0] == name for a in arms):

@@ -124,7 +124,7 @@ def test_the_upper_level_reads_the_true_reward_and_leaves_the_policy(tiny_models
 
 
 def test_f_model_is_the_reward_models_shaping_at_z_one(tiny_models, tmp_path):
-    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt")
+    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt").model
     config = TrainConfig(
         env=ENV, run_dir=tmp_path, learner=TINY, preset="maze", shaping="bipars", bipars_options={"f": "model"}
     )
@@ -158,7 +158,7 @@ def test_bad_combinations_are_one_line(tiny_models, tmp_path):
     for fields, message in library:
         with pytest.raises(OptionError, match=message):
             TrainConfig(env=ENV, run_dir=tmp_path / "x", learner=TINY, preset="maze", **fields)
-    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt")
+    reward = make_reward_model(tiny_models / "enc.pt", tiny_models / "goals.pt").model
     both = TrainConfig(
         env=ENV, run_dir=tmp_path / "x", learner=TINY, preset="maze", shaping="bipars", goals=tiny_models / "goals.pt"
     )

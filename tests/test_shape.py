@@ -208,6 +208,9 @@ def test_preset_door_is_the_papers(shaping_models, tmp_path):
         "--json",
     )
     assert result.code == 0 and result.json()["lambda"] == 0.05
+    # the scale a preset's lambda gives this encoder, to judge it by: lambda * d(s_0) of the goal set's starts
+    goals = torch.load(shaping_models / "goals.pt", weights_only=True)
+    assert result.json()["start_shaping"] == pytest.approx(0.05 * goals["start_distance"])
 
 
 def test_wrapper_batches_and_uses_the_terminal_state(shaping_models):

@@ -79,11 +79,13 @@ def shape_command(
     if output is None:
         raise OptionError("shape needs -o/--output")
     check_new_output(output, force)
-    model = make_reward_model(paths[0], paths[1], lam, preset, form, gamma, support or (), support_slope)
+    shaped = make_reward_model(paths[0], paths[1], lam, preset, form, gamma, support or (), support_slope)
+    model = shaped.model
     model.save(output)
     result = {
         "output": str(output),
         "lambda": model.lam,
+        "start_shaping": shaped.start_shaping,
         "form": model.form,
         "gamma": model.gamma,
         "mode": model.mode,
@@ -96,7 +98,8 @@ def shape_command(
         print_json(result)
     else:
         typer.echo(
-            f"wrote {output}: lambda {model.lam:.4g} ({model.preset or 'given'}), form {model.form}, "
+            f"wrote {output}: lambda {model.lam:.4g} ({model.preset or 'given'}; lambda * d(s_0) "
+            f"{shaped.start_shaping:.3g}), form {model.form}, "
             f"mode {model.mode}, obs dim {model.obs_dim}, made on {model.env_spec}"
             + (
                 f", guarded by {model.support.states.shape[0]} logged states (slope {model.support.slope:.3g}, "

@@ -17,6 +17,16 @@ from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.support import Support, on_data_slope, support_states, tube_radius
 
 
+@dataclass(frozen=True)
+class Shaped:
+    """What `tdrp shape` made: the model, and the shaping it gives at the data's start states,
+    lambda * d(s_0), the scale to judge a lambda by (the paper's Table 2 values are its own
+    encoder's: with the default encoder they differ by task far more than the tasks do)."""
+
+    model: RewardModel
+    start_shaping: float
+
+
 def make_reward_model(
     encoder_path: Path,
     goals_path: Path,
@@ -26,7 +36,7 @@ def make_reward_model(
     gamma: float = 0.99,
     support: Sequence[Path] = (),
     support_slope: float | None = None,
-) -> RewardModel:
+) -> Shaped:
     """`tdrp shape`: the encoder and goals files, checked to belong together, made one model;
     with `support` data, its distance guarded by those logged states (reward/support.py), at
     `support_slope` (None: the distance's own slope along that data)."""
@@ -53,8 +63,9 @@ def make_reward_model(
     env_spec = header.get("data", {}).get("env_spec", goals.env_spec)
     step = int(header.get("train", {}).get("step", 0))
     model = RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
+    start_shaping = model.lam * goals.start_distance  # the starts are logged states: the guard leaves them be
     if not support:
-        return model
+        return Shaped(model, start_shaping)
     data = load_dataset(support)
     names = header.get("data", {}).get("obs_names")
     check_width(data, model)
@@ -71,7 +82,7 @@ def make_reward_model(
     for bad, problem in problems:
         if bad:
             raise OptionError(f"{data.shards[0]}: {problem}")
-    return guarded(model, data, support_slope)
+    return Shaped(guarded(model, data, support_slope), start_shaping)
 
 
 def check_width(data: Dataset, model: RewardModel) -> None:
