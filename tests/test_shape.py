@@ -239,6 +239,32 @@ def test_wrapper_batches_and_uses_the_terminal_state(shaping_models):
         ShapedReward(DummyVecEnv([lambda: make_env("maze:umaze")]), model)
 
 
+def test_an_episode_succeeded_if_any_of_its_steps_did():
+    import gymnasium as gym
+
+    class LeavesTheGoal(gym.Env):
+        """At the goal on its second step only, and the horizon alone ends it (robosuite's own episodes)."""
+
+        observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+        def reset(self, seed=None, options=None):
+            self.t = 0
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            self.t += 1
+            return np.zeros(2, np.float32), float(self.t == 2), False, self.t == 5, {"success": self.t == 2}
+
+    env = ShapedReward(DummyVecEnv([LeavesTheGoal, LeavesTheGoal]))
+    env.reset()
+    episodes = []
+    for _ in range(10):
+        _, _, dones, infos = env.step(np.zeros((2, 1), np.float32))
+        episodes += [infos[i]["tdrp_episode"] for i in np.flatnonzero(dones)]
+    assert [e["success"] for e in episodes] == [True] * 4 and all(e["length"] == 5 for e in episodes)
+
+
 @pytest.mark.parametrize("activation", ["relu", "silu", "elu", "tanh", "identity"])
 def test_numpy_inference_equals_the_torch_encoder(activation):
     from tdrp_cli.encoder.model import Encoder, EncoderConfig

@@ -1,7 +1,9 @@
 """Apply a reward model inside a stable-baselines3 VecEnv: one forward pass for all envs per step.
 
 The raw reward and the shaped one stay visible in `infos` (`raw_reward`, `shaped_reward`), and at
-each episode's end `infos[i]["tdrp_episode"]` holds its raw and shaped return and its success.
+each episode's end `infos[i]["tdrp_episode"]` holds its raw and shaped return and its success:
+whether any of its steps succeeded, as `evaluate` counts it (an env that does not end episodes at
+a success, robosuite's own, may leave the goal again before the horizon).
 The state an action led to is the real one at an episode's end (`terminal_observation`), not
 the next episode's first state.
 """
@@ -37,13 +39,14 @@ class ShapedReward(VecEnvWrapper):
         self._raw = np.zeros(self.num_envs)
         self._shaped = np.zeros(self.num_envs)
         self._length = np.zeros(self.num_envs, dtype=np.int64)
+        self._succeeded = np.zeros(self.num_envs, dtype=bool)
         self._last_obs: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
         obs = self.venv.reset()
         if self.model is not None:
             self._distance = self.model.distance(obs)
-        self._raw[:], self._shaped[:], self._length[:] = 0.0, 0.0, 0
+        self._raw[:], self._shaped[:], self._length[:], self._succeeded[:] = 0.0, 0.0, 0, False
         self._last_obs = obs
         return obs
 
@@ -68,15 +71,17 @@ class ShapedReward(VecEnvWrapper):
         for i, info in enumerate(infos):
             info["raw_reward"] = float(rewards[i])
             info["shaped_reward"] = float(shaped[i])
+            self._succeeded[i] |= bool(info.get("success", False))
             if dones[i]:
                 info["tdrp_episode"] = {
                     "raw_return": float(self._raw[i]),
                     "shaped_return": float(self._shaped[i]),
                     "length": int(self._length[i]),
-                    "success": bool(info.get("success", False)),
+                    "success": bool(self._succeeded[i]),
                 }
                 self._raw[i] = self._shaped[i] = 0.0
                 self._length[i] = 0
+                self._succeeded[i] = False
         self._last_obs = obs
         return obs, (rewards if self.relabelled else shaped).astype(np.float32), dones, infos
 
