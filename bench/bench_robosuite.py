@@ -95,7 +95,7 @@ ARMS_AFTER_DOOR = {
     "Lift": (
         RECIPE,
         "sac-sparse",
-        "sac-dense",
+        "sac-dense-horizon",
         "ppo-model-object-support",
         "ppo-sparse",
         "sac-model-object-support-tdrp",
@@ -115,6 +115,9 @@ class Arm:
     support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
     bipars: str | None = None  # `train --shaping bipars --bipars-f` with this f (PPO only): z_phi learns its weight
     squash: bool = False  # PPO as `train --squash --log-std-init -1` (the maze's remedy, SQUASHED_NARROW)
+    # with robosuite's dense reward, whether a success ends the episode (`terminate_on_success`,
+    # said explicitly: its default follows the reward); robosuite's own episodes run to the horizon
+    ends_at_success: bool = False
 
 
 ARMS = (
@@ -156,7 +159,20 @@ ARMS = (
         support=True,
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
-    Arm("sac-dense", "SAC, robosuite's dense reward", "sac", "dense"),
+    # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
+    # success; with the episode ended at a success (this project's robosuite default) hovering by
+    # the handle for the rest of the horizon earns more than opening the door, so this first arm
+    # measured a task robosuite never set: its seed 0 collected 118 by hovering and opened the door
+    # 3 times in 600 episodes (README). Kept as measured; the arm that counts is the next one.
+    Arm(
+        "sac-dense",
+        "SAC, robosuite's dense reward, episodes ended at a success",
+        "sac",
+        "dense",
+        seeds=1,
+        ends_at_success=True,
+    ),
+    Arm("sac-dense-horizon", "SAC, robosuite's dense reward, episodes to the horizon (as robosuite's)", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
     Arm("ppo-sparse", "PPO (Table 3), sparse reward", "ppo", "sparse"),
     # the paper's loss, and its other baselines (issue 15), one seed each, in the recipe that opened
@@ -252,9 +268,9 @@ class Scale:
         )
 
 
-def env_of(task: str, scale: Scale, dense: bool = False) -> str:
+def env_of(task: str, scale: Scale, dense: bool = False, ends_at_success: bool = False) -> str:
     options = [f"max_steps={scale.max_steps}"] if scale.max_steps else []
-    options += ["reward_shaping=True"] if dense else []
+    options += ["reward_shaping=True", f"terminate_on_success={str(ends_at_success).lower()}"] if dense else []
     return f"robosuite:{task}" + ("?" + "&".join(options) if options else "")
 
 
@@ -326,7 +342,7 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     return {
         **online,
         **shaping,
-        "env": env_of(task, scale, dense=arm.reward == "dense"),
+        "env": env_of(task, scale, dense=arm.reward == "dense", ends_at_success=arm.ends_at_success),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",
         "timesteps": scale.steps_of(task),

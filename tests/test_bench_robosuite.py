@@ -23,7 +23,7 @@ def _bench(tmp_path, *args):
 
 def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     results = tmp_path / "ROBOSUITE.md"
-    arms = "sac-model,sac-model-play,sac-model-object-support,sac-dense,ppo-sparse"
+    arms = "sac-model,sac-model-play,sac-model-object-support,sac-dense-horizon,ppo-sparse"
     arms += ",sac-model-object-support-dreamer,ppo-bipars-object-support"  # a baseline encoder, BiPaRS
     proc = _bench(tmp_path, "--arms", arms, "--results", str(results))
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -33,7 +33,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         "SAC, reward model (qrl) (1 seed)",
         "SAC, reward model (qrl on demos and random play) (1 seed)",
         "SAC, reward model (qrl on the object state, guarded by the demos) (1 seed)",
-        "SAC, robosuite's dense reward (1 seed)",
+        "SAC, robosuite's dense reward, episodes to the horizon (as robosuite's) (1 seed)",
         "PPO (Table 3), sparse reward (1 seed)",
         "SAC, reward model (dreamer on the object state, guarded by the demos) (1 seed)",
         "PPO (Table 3), BiPaRS on that reward model (a learned weight z_phi) (1 seed)",
@@ -60,7 +60,8 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     assert again.stdout.count("(0 s)") == 7, again.stdout
 
     # a run cut off (interrupted, to resume) is reported as far as it got, marked as under way
-    (run,) = (tmp_path / "cache" / "robosuite" / "runs").glob("Door-sac-dense-seed0-*")
+    (run,) = (tmp_path / "cache" / "robosuite" / "runs").glob("Door-sac-dense-horizon-seed0-*")
+    assert "terminate_on_success=false" in json.loads((run / "config.json").read_text())["env"]  # robosuite's own
     summary = json.loads((run / "summary.json").read_text())
     (run / "summary.json").write_text(json.dumps(summary | {"interrupted": True}))
     header, *rows = (run / "curve.csv").read_text().splitlines()
@@ -69,7 +70,8 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     reached = float(kept[-1].split(",")[0])
     report = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
     assert report.returncode == 0, report.stderr[-3000:]
-    (row,) = [line for line in results.read_text().splitlines() if line.startswith("| SAC, robosuite's dense")]
+    dense = "| SAC, robosuite's dense reward, episodes to"
+    (row,) = [line for line in results.read_text().splitlines() if line.startswith(dense)]
     assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
 
     # the runs' cache lost (a new machine): the report keeps every run's figures from the run record,
@@ -79,15 +81,15 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     record_path = tmp_path / "results" / "robosuite-runs.json"
     assert str(tmp_path) not in record_path.read_text()  # committed beside the report: no path of this machine
     record = json.loads(record_path.read_text())
-    (dense,) = [name for name in record if name.startswith("Door-sac-dense-seed0-")]
-    record["Door-sac-dense-seed0-0123456789ab"] = record.pop(dense)
+    (dense,) = [name for name in record if name.startswith("Door-sac-dense-horizon-seed0-")]
+    record["Door-sac-dense-horizon-seed0-0123456789ab"] = record.pop(dense)
     record_path.write_text(json.dumps(record))
     fresh = _bench(tmp_path, "--arms", arms, "--parts", "report", "--results", str(results))
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     lines = results.read_text().splitlines()
     after = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ") and "seed" in line}
     for label, line in rows_before.items():
-        renamed = ", seed 0 under an earlier name" if "dense" in label else ""
+        renamed = ", seed 0 under an earlier name" if "horizon" in label else ""
         kept = after[label[:-1] + "; 1 from the run record, its cache lost" + renamed + ")"]
         assert kept.split("|")[2:] == line.split("|")[2:], (line, kept)
 

@@ -77,6 +77,21 @@ def test_lift_expert_collects_successful_episodes(tmp_path):
     assert data.episode_success.all() and data.terminated[-1]
 
 
+@pytest.mark.parametrize(
+    "options,ends_at_success",
+    [("", True), ("&reward_shaping=True", False), ("&reward_shaping=True&terminate_on_success=true", True)],
+)
+def test_robosuite_s_dense_reward_runs_its_episodes_to_the_horizon(tmp_path, options, ends_at_success):
+    """Ended at a success, robosuite's dense reward pays more for hovering by the goal than for
+    reaching it, so with it (and unless told) a success does not end the episode."""
+    out = tmp_path / "door.mcap"
+    env = f"robosuite:Door?max_steps=200{options}"
+    assert run_tdrp("collect", env, "--policy", "expert", "--episodes", "1", "--seed", "0", "-o", out).code == 0
+    data = load_dataset(out)
+    assert data.success.any()  # the expert opens the door in about 140 steps
+    assert (len(data.success) < 200) == ends_at_success, len(data.success)
+
+
 def test_bad_robosuite_specs():
     with pytest.raises(EnvSpecError, match="valid tasks: Door"):
         make_env("robosuite:Dance")

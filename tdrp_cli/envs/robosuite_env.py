@@ -77,9 +77,9 @@ def robosuite_tasks() -> list[str]:
 class RobosuiteAdapter(gym.Wrapper):
     """Gives a `GymWrapper`-ed robosuite env the tdrp face.
 
-    Success ends the episode (by default) because a sparse goal task's success state is terminal
-    and later tools take successful episodes' last states as goal states; reaching the horizon is
-    a time-out, not a terminal state, so it becomes `truncated`.
+    Success ends the episode (by default, with the sparse reward) because a sparse goal task's
+    success state is terminal and later tools take successful episodes' last states as goal
+    states; reaching the horizon is a time-out, not a terminal state, so it becomes `truncated`.
     """
 
     def __init__(self, env: gym.Env, terminate_on_success: bool = True) -> None:
@@ -180,9 +180,10 @@ def _check_obs_keys(spec: EnvSpec, raw_env: Any, keys: list[str]) -> None:
 
 
 def _make_kwargs(spec: EnvSpec, horizon: int) -> tuple[dict[str, Any], bool]:
-    """robosuite.make kwargs (defaults, then the spec's typed options) and terminate_on_success."""
+    """robosuite.make kwargs (defaults, then the spec's typed options) and terminate_on_success
+    (default: with the sparse reward, not with robosuite's dense one)."""
     kwargs: dict[str, Any] = {**DEFAULTS, "robots": default_robots(spec.name)}
-    terminate_on_success = True
+    terminate_on_success = None
     for key, raw in spec.options.items():
         if key in RESERVED_OPTIONS:
             raise EnvSpecError(f"option {key} in {spec} is not allowed: {RESERVED_OPTIONS[key]}")
@@ -204,6 +205,11 @@ def _make_kwargs(spec: EnvSpec, horizon: int) -> tuple[dict[str, Any], bool]:
         else:
             kwargs[key] = value
     kwargs["horizon"] = horizon
+    if terminate_on_success is None:
+        # robosuite's dense reward pays for being near the goal at every step, and its episodes
+        # run to the horizon: ended at a success, hovering by the goal earns more than reaching it
+        # (Door: 118 a hovering episode, 57 the episode that opened the door; README)
+        terminate_on_success = not kwargs["reward_shaping"]
     return kwargs, terminate_on_success
 
 
