@@ -740,7 +740,13 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         "own starts (the demos' seed, so the same object placements and joints). A seed \"under an earlier "
         'name" comes from the run record under another cache key of the same arm and seed: its reward model '
         "fitted on demos recorded on another machine (MuJoCo is not bit-identical across CPUs) or by an older "
-        "version of the fit's config.",
+        "version of the fit's config, or its env spelt otherwise (the dense arm's `terminate_on_success=true`, "
+        "said since it stopped being the dense reward's default). Its figures are the record's; \"its cache "
+        'lost" means the cache has no run under the current name.',
+        "",
+        "Episodes end at a success with the sparse reward and the reward models, and run to the horizon with "
+        "robosuite's dense reward, as robosuite's own episodes do: ended at a success, that reward pays more "
+        "for hovering by the goal than for reaching it (README).",
         "",
     ]
     record = read_run_record(out)

@@ -20,8 +20,9 @@ from tdrp_cli.reward.support import Support, on_data_slope, support_states, tube
 @dataclass(frozen=True)
 class Shaped:
     """What `tdrp shape` made: the model, and the shaping it gives at the data's start states,
-    lambda * d(s_0), the scale to judge a lambda by (the paper's Table 2 values are its own
-    encoder's: with the default encoder they differ by task far more than the tasks do)."""
+    lambda * d(s_0), the scale to judge a lambda by: the paper's Table 2 values are its own
+    encoder's, and with the default encoder they put it anywhere from 0.0017 to 0.35 over the
+    paper's four tasks (README)."""
 
     model: RewardModel
     start_shaping: float
@@ -63,7 +64,7 @@ def make_reward_model(
     env_spec = header.get("data", {}).get("env_spec", goals.env_spec)
     step = int(header.get("train", {}).get("step", 0))
     model = RewardModel.from_goals(encoder, goals, lam, preset, form, gamma, env_spec, step)
-    start_shaping = model.lam * goals.start_distance  # the starts are logged states: the guard leaves them be
+    start_shaping = model.lam * goals.start_distance  # unguarded: a guard by the goals' own data leaves them be
     if not support:
         return Shaped(model, start_shaping)
     data = load_dataset(support)
