@@ -32,8 +32,9 @@ guarded reward model's share of a step is small since its nearest-neighbour sear
 BLAS product), so a 300k-step run takes 2 to 3 hours and Door's three SAC arms at 3 seeds alone
 would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
-then PPO's (50 minutes each); a second and third seed only for an arm whose first seed gets
-anywhere, and Lift and the three smaller tasks after that.
+then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm whose first seed gets
+anywhere, and Lift and the three smaller tasks after that. By 2026-12-22 the runs in the run
+record had taken about 20 run-hours (3.2M env steps; two runs at a time), Door's alone.
 """
 
 from __future__ import annotations
