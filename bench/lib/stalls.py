@@ -72,7 +72,8 @@ def stall_figure(title: str, stalls: list[Stall], path) -> None:
     """Two panels over env steps: the learned distance, and the distance to the nearest demo state."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    legend = 0.16 * len(stalls)  # inches: a line per policy
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4 + legend))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, stall in enumerate(stalls):
         colour = "0.5" if k == 0 else colours[(k - 1) % len(colours)]
@@ -85,11 +86,12 @@ def stall_figure(title: str, stalls: list[Stall], path) -> None:
     top = max(np.percentile(o, 99) for stall in stalls for o in stall.off_demos)
     axes[1].set_ylim(0, 1.15 * top)
     axes[0].set_ylabel("learned distance to the goal set")
-    axes[1].set_ylabel("distance to the nearest demo state (normalised)")
+    axes[1].set_ylabel("to the nearest demo state (normalised)")
     for ax in axes:
         ax.set_xlabel("env step")
-    axes[0].legend(fontsize=7)
     fig.suptitle(f"{title}\n(solid: success, dashed: failure)", fontsize=10)
-    fig.tight_layout()
+    # below the panels, one line per policy: inside, a long list of labels hides the curves
+    fig.legend(*axes[0].get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=1, frameon=False)
+    fig.tight_layout(rect=(0, (legend + 0.1) / (4 + legend), 1, 1))
     fig.savefig(path, dpi=130)
     plt.close(fig)
