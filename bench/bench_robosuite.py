@@ -32,9 +32,10 @@ guarded reward model's share of a step is small since its nearest-neighbour sear
 BLAS product), so a 300k-step run takes 2 to 3 hours and Door's three SAC arms at 3 seeds alone
 would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
-then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm whose first seed gets
-anywhere, and Lift and the three smaller tasks after that. By 2026-12-22 the runs in the run
-record had taken about 20 run-hours (3.2M env steps; two runs at a time), Door's alone.
+then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
+whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-22 the
+runs in the run record had taken about 20 run-hours (3.2M env steps; two runs at a time), Door's
+alone.
 """
 
 from __future__ import annotations
@@ -116,9 +117,10 @@ class Arm:
     support: bool = False  # the reward model's distance guarded by the demos' states (`shape --support`)
     bipars: str | None = None  # `train --shaping bipars --bipars-f` with this f (PPO only): z_phi learns its weight
     squash: bool = False  # PPO as `train --squash --log-std-init -1` (the maze's remedy, SQUASHED_NARROW)
-    # with robosuite's dense reward, whether a success ends the episode (`terminate_on_success`,
-    # said explicitly: its default follows the reward); robosuite's own episodes run to the horizon
-    ends_at_success: bool = False
+    # with robosuite's dense reward (no other: with them a success always ends the episode), whether
+    # a success ends the episode (`terminate_on_success`, said explicitly: its default follows the
+    # reward); robosuite's own episodes run to the horizon
+    dense_ends_at_success: bool = False
 
 
 ARMS = (
@@ -163,15 +165,15 @@ ARMS = (
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
     # success; with the episode ended at a success (this project's robosuite default) hovering by
     # the handle for the rest of the horizon earns more than opening the door, so this first arm
-    # measured a task robosuite never set: its seed 0 collected 118 by hovering and opened the door
-    # 3 times in 600 episodes (README). Kept as measured; the arm that counts is the next one.
+    # measured a task robosuite never set: its seed 0 collected 118 an episode by hovering and opened
+    # the door twice in its 600-episode log (README). Kept as measured; the arm that counts is the next.
     Arm(
         "sac-dense",
         "SAC, robosuite's dense reward, episodes ended at a success",
         "sac",
         "dense",
         seeds=1,
-        ends_at_success=True,
+        dense_ends_at_success=True,
     ),
     Arm("sac-dense-horizon", "SAC, robosuite's dense reward, episodes to the horizon (as robosuite's)", "sac", "dense"),
     Arm("ppo-model", "PPO (Table 3), reward model (qrl)", "ppo", "model"),
@@ -343,7 +345,7 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     return {
         **online,
         **shaping,
-        "env": env_of(task, scale, dense=arm.reward == "dense", ends_at_success=arm.ends_at_success),
+        "env": env_of(task, scale, dense=arm.reward == "dense", ends_at_success=arm.dense_ends_at_success),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",
         "timesteps": scale.steps_of(task),
