@@ -716,11 +716,27 @@ def stall_lines(found: list[Stall]) -> list[str]:
         "demos' nearest state (normalised units)."
     ]
     for stall in found[1:]:
-        lines.append(
-            f"- {stall.label}: {sum(stall.success)} of {len(stall.success)} succeed; the learned distance ends at "
-            f"{stall.end_fraction():.0%} of the start's, {stall.end_off_demos():.2f} from the nearest demo state."
-        )
+        lines.append(f"- {stall.label}: {stall_summary(stall)}.")
     return lines
+
+
+def stall_summary(stall: Stall) -> str:
+    """How many succeed, where the failures stall (distance and off the demos), and how low the
+    distance is at the successes: a success ends its episode, so its last half is not a stall."""
+    text = f"{sum(stall.success)} of {len(stall.success)} succeed"
+    failed = stall.end_fraction(succeeded=False)
+    if failed is not None:
+        who = "the failures'" if any(stall.success) else "the"
+        text += (
+            f"; {who} learned distance ends at {failed:.0%} of the start's, "
+            f"{stall.end_off_demos(succeeded=False):.2f} from the nearest demo state"
+        )
+    at_success = stall.success_fraction()
+    if at_success is not None:
+        text += f"; at a success it is {at_success:.0%} of the start's"
+        if failed is None:
+            text += f", the episodes' last halves {stall.end_off_demos(succeeded=True):.2f} from the nearest demo state"
+    return text
 
 
 def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Path, command: str) -> None:

@@ -149,3 +149,26 @@ def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it
         ran = {a.key for a in ARMS if Scale().seeds_of(task, a)}
         assert ran == set(keys) and RECIPE in ran, task
     assert all(Scale().seeds_of("Door", a) for a in ARMS)  # Door runs every arm
+
+
+def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_success():
+    import numpy as np
+
+    from bench.bench_robosuite import stall_summary
+    from bench.lib.stalls import Stall
+
+    fast = np.r_[np.full(36, 16.0), [12.0, 8.0, 5.0, 3.0]]  # opens the door in 40 steps: a flat last half
+    stuck = np.r_[np.linspace(10.0, 4.0, 50), np.full(50, 4.0)]
+    off = [np.full(40, 1.5), np.full(100, 0.5)]
+    assert stall_summary(Stall("p", [fast], [off[0]], [True])) == (
+        "1 of 1 succeed; at a success it is 19% of the start's, the episodes' last halves 1.50 from the nearest "
+        "demo state"
+    )
+    assert stall_summary(Stall("p", [stuck], [off[1]], [False])) == (
+        "0 of 1 succeed; the learned distance ends at 40% of the start's, 0.50 from the nearest demo state"
+    )
+    both = stall_summary(Stall("p", [fast, stuck], off, [True, False]))
+    assert both == (
+        "1 of 2 succeed; the failures' learned distance ends at 40% of the start's, 0.50 from the nearest demo "
+        "state; at a success it is 19% of the start's"
+    )

@@ -30,13 +30,33 @@ class Stall:
     off_demos: list[np.ndarray]
     success: list[bool]
 
-    def end_fraction(self) -> float:
-        """The median over episodes of the last half's median distance, as a fraction of the start's."""
-        return float(np.median([np.median(d[len(d) // 2 :]) / max(d[0], 1e-9) for d in self.distance]))
+    def _episodes(self, succeeded: bool | None) -> list[int]:
+        return [i for i, s in enumerate(self.success) if succeeded is None or s == succeeded]
 
-    def end_off_demos(self) -> float:
-        """The median over episodes of the last half's median distance to the nearest demo state."""
-        return float(np.median([np.median(o[len(o) // 2 :]) for o in self.off_demos]))
+    def end_fraction(self, succeeded: bool | None = False) -> float | None:
+        """Where the failures stall: the median over them of the last half's median distance, as a
+        fraction of the start's (None without one). A success ends its episode within steps of the
+        distance falling, so its last half says little: `success_fraction` is its figure."""
+        chosen = self._episodes(succeeded)
+        if not chosen:
+            return None
+        d = self.distance
+        return float(np.median([np.median(d[i][len(d[i]) // 2 :]) / max(d[i][0], 1e-9) for i in chosen]))
+
+    def success_fraction(self) -> float | None:
+        """The median over the successes of the distance at the success, as a fraction of the start's."""
+        chosen = self._episodes(True)
+        if not chosen:
+            return None
+        return float(np.median([self.distance[i][-1] / max(self.distance[i][0], 1e-9) for i in chosen]))
+
+    def end_off_demos(self, succeeded: bool | None = None) -> float | None:
+        """The median over those episodes (every one by default) of the last half's median distance
+        to the nearest demo state."""
+        chosen = self._episodes(succeeded)
+        if not chosen:
+            return None
+        return float(np.median([np.median(self.off_demos[i][len(self.off_demos[i]) // 2 :]) for i in chosen]))
 
 
 def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
