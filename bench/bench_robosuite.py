@@ -22,7 +22,9 @@ evaluation of the best and of the final policy, env steps/s and SAC's gradient u
 run's latest stretch, from its progress.csv). Every demo set, encoder, run
 and evaluation is cached (bench.lib.cache, keyed by its configuration; `$TDRP_BENCH_CACHE` moves
 the cache), so an interrupted bench resumes where it stopped and `--parts report` rewrites the
-report alone, from whatever has finished. `--smoke` runs everything tiny: it checks the code
+report alone, from whatever has finished. Each run's figures and each stall line's distances are
+also kept beside the report (`results/`, committed): a machine whose cache is empty rewrites the
+same report from them, fitting nothing and recording no demos. `--smoke` runs everything tiny: it checks the code
 paths, not the method.
 
 Budget: the arms as listed do not fit the 12 hours of this 2-core machine that the bench was
@@ -471,8 +473,17 @@ def run_record_path(results: Path) -> Path:
 
 
 def read_run_record(results: Path) -> dict:
-    path = run_record_path(results)
+    return read_json(run_record_path(results))
+
+
+def read_json(path: Path) -> dict:
+    """A record kept beside the report (kept_beside), or {} before the first."""
     return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def write_json(path: Path, record: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomically(path, json.dumps(record, sort_keys=True) + "\n")
 
 
 def write_run_record(results: Path, record: dict) -> None:
@@ -481,9 +492,7 @@ def write_run_record(results: Path, record: dict) -> None:
     for entry in record.values():
         if entry.get("summary"):
             entry["summary"] = {k: _in_run_dir(v) for k, v in entry["summary"].items()}
-    path = run_record_path(results)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomically(path, json.dumps(record, sort_keys=True) + "\n")
+    write_json(run_record_path(results), record)
 
 
 def _in_run_dir(value):
@@ -496,8 +505,11 @@ def _started(root: Path, task: str, arm: Arm, seed: int, scale: Scale, models: d
     A run the cache lacks is taken from `record` (the same run name: the same config and reward);
     a run the cache has goes into `record`, unless the record's reached further (a run restarted
     after its cache was lost does not erase what the lost one measured)."""
+    model = arm_reward(models, arm)
+    if model is None and arm.reward in ENCODER_OF:  # not built: the cache has no run of this arm
+        return _recorded_as(record, _prefix(task, arm, seed), renamed=False)
     config = run_config(task, arm, seed, scale, root)
-    run, _ = run_entry(root, _prefix(task, arm, seed), arm_reward(models, arm), **config)
+    run, _ = run_entry(root, _prefix(task, arm, seed), model, **config)
     name = run.path.name
     summary = json.loads(run.summary.read_text()) if run.summary.is_file() else {"interrupted": True}
     finished = None if summary.get("interrupted", False) else summary
@@ -523,21 +535,30 @@ def _named(prefix: str, name: str) -> bool:
     return name.startswith(prefix + "-") and "-" not in name[len(prefix) + 1 :]
 
 
-def _recorded_as(record: dict, prefix: str) -> _Started | None:
+def _recorded_as(record: dict, prefix: str, renamed: bool = True) -> _Started | None:
     """The furthest run the record has of this arm and seed under another name, or None. A run's
     name digests its reward model, and a reward model its demos and its fit's config: demos
     recorded on another CPU differ in their last bits (MuJoCo is not bit-identical across CPUs),
     and a config field added later changes the digest, so the same recipe gets another name, and a
-    run measured under the old one would drop out of the report."""
-    found = [_Started.from_record(n, e, renamed=True) for n, e in record.items() if _named(prefix, n)]
+    run measured under the old one would drop out of the report. Not `renamed` where the current
+    name is unknown (its reward model was not built)."""
+    found = [_Started.from_record(n, e, renamed=renamed) for n, e in record.items() if _named(prefix, n)]
     return max(found, key=lambda r: r.reached, default=None)
 
 
 def has_begun(root: Path, task: str, arm: Arm, scale: Scale, record: dict) -> bool:
-    """Whether any seed of `arm` has a run in the cache or the run record, under any name: the
-    report builds the reward models of those arms alone (an encoder no run used costs minutes to
-    hours to fit, on data it may first have to collect)."""
-    names = [p.name for p in (root / "runs").glob(f"{task}-{arm.key}-seed*")] + list(record)
+    """Whether any seed of `arm` has a run in the cache or the run record, under any name."""
+    return in_cache(root, task, arm, scale) or _has_run(list(record), task, arm, scale)
+
+
+def in_cache(root: Path, task: str, arm: Arm, scale: Scale) -> bool:
+    """Whether any seed of `arm` has a run in the cache, under any name: the report builds the
+    reward models of those arms alone, and takes the others from the run record (an encoder no
+    cached run uses costs minutes to hours to fit, on data it may first have to collect)."""
+    return _has_run([p.name for p in (root / "runs").glob(f"{task}-{arm.key}-seed*")], task, arm, scale)
+
+
+def _has_run(names: list[str], task: str, arm: Arm, scale: Scale) -> bool:
     prefixes = [_prefix(task, arm, s) for s in range(scale.seeds_of(task, arm))]
     return any(_named(p, n) for p in prefixes for n in names)
 
@@ -613,11 +634,14 @@ def task_rows(
             if speed
             else "-"
         )
-        under_way = [f"{at_ / 1000:.0f}k" for at_ in reached if at_ != float("inf")]
+        # a cached run short of its budget resumes; a recorded one stopped there for good
+        short = [(r.recorded, f"{r.reached / 1000:.0f}k") for r in runs if r.reached != float("inf")]
+        under_way, stopped = [k for lost, k in short if not lost], [k for lost, k in short if lost]
         count = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
         status = f"; under way, at {', '.join(under_way)}" if under_way else ""
         lost = sum(r.recorded for r in runs)
         status += f"; {lost} from the run record, {'its' if lost == 1 else 'their'} cache lost" if lost else ""
+        status += f", stopped at {', '.join(stopped)}" if stopped else ""
         if renamed:
             which = ", ".join(map(str, renamed))
             status += f", seed{'s' if len(renamed) > 1 else ''} {which} under an earlier name"
@@ -680,31 +704,50 @@ def stall_policy(run: RunDir) -> tuple[Path, str, int] | None:
     return latest, f"at {steps / 1000:.0f}k", steps
 
 
-def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict) -> list[Stall]:
+def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict, record: dict) -> list[Stall]:
     """The seed of every reward-model arm whose cached policy has trained longest (the lower seed
     of a tie; a seed begun minutes ago says nothing of where the arm stalls), rolled out (cached)
     and seen by its reward model (an online arm's newest one), after the demos; [] when no such
-    arm has one."""
-    found = []
+    arm has one. `record` (the stall record's entry of `task`) keeps each arm's stall and gives it
+    back where the cache has none, or only a policy trained for fewer env steps (a run restarted
+    on a machine whose cache began empty)."""
+    found, fresh_model, demos = [], None, None
     for arm in (a for a in arms if a.reward in ENCODER_OF):
         model, candidates = arm_reward(models, arm), []
-        for seed in range(scale.seeds_of(task, arm)):
+        for seed in range(scale.seeds_of(task, arm) if model is not None else 0):
             run, _ = run_entry(root, _prefix(task, arm, seed), model, **run_config(task, arm, seed, scale, root))
             policy = stall_policy(run) if run.path.is_dir() else None
             if policy is not None:
                 candidates.append((seed, run, policy))
-        if not candidates:
+        kept = record.get(arm.key)
+        if not candidates or (kept is not None and kept["steps"] > max(c[2][2] for c in candidates)):
+            if kept is not None:
+                found.append(Stall.from_record(kept))
             continue
         seed, run, policy = max(candidates, key=lambda c: (c[2][2], -c[0]))  # most steps, then lowest seed
         if arm.online and run.online_reward.is_file():
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
-        found.append((f"{arm.label}, seed {seed}, {policy[1]}", model, load_dataset(episodes)))
+        demos = demos or load_dataset(demos_of(root, task, scale))
+        stall = stall_of(f"{arm.label}, seed {seed}, {policy[1]}", model, demos, load_dataset(episodes))
+        record[arm.key] = {"steps": policy[2], **stall.to_record()}
+        found.append(stall)
+        fresh_model = fresh_model or model
     if not found:
         return []
-    demos = load_dataset(demos_of(root, task, scale))
-    lines = [demos_stall(found[0][1], demos, STALL_EPISODES)]
-    return lines + [stall_of(label, model, demos, data) for label, model, data in found]
+    if fresh_model is not None:  # the demos under the first reward model this cache has
+        record[DEMOS_STALL] = {"steps": 0, **demos_stall(fresh_model, demos, STALL_EPISODES).to_record()}
+    return [Stall.from_record(record[DEMOS_STALL]), *found]
+
+
+DEMOS_STALL = "demos"  # the stall record's entry of the demos' own states, beside the arms' keys
+
+
+def stall_record_path(results: Path) -> Path:
+    """Each task's stall lines as arrays, kept beside the report as the run record is: the
+    policies they roll out live in the cache, and the report's stall lines and figure would
+    leave with it."""
+    return kept_beside(results, "robosuite-stalls.json")
 
 
 def stall_lines(found: list[Stall]) -> list[str]:
@@ -771,7 +814,8 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
     record = read_run_record(out)
     for task in tasks:
         begun = [a for a in arms if has_begun(root, task, a, scale, record)]
-        models = reward_models(root, task, scale, begun)  # once: the table and the stalls both ask
+        # once: the table and the stalls both ask; only for runs in the cache, the rest is recorded
+        models = reward_models(root, task, scale, [a for a in begun if in_cache(root, task, a, scale)])
         table, curves = task_rows(root, task, arms, begun, scale, models, record)
         write_run_record(out, record)
         png = out.parent / "results" / f"robosuite-{task.lower()}.png"
@@ -781,11 +825,19 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
             text += [*table, "", f"![{task}](results/{png.name})", ""]
         else:
             text += [*table, ""]
-        found = stalls(root, task, begun, scale, models)
+        kept = read_json(stall_record_path(out))
+        found = stalls(root, task, begun, scale, models, kept.setdefault(task, {}))
+        write_json(stall_record_path(out), kept)
         if found:
             picture = png.with_name(f"robosuite-{task.lower()}-stall.png")
             stall_figure(f"robosuite {task}: the reward model's distance along the policies' episodes", found, picture)
             text += [*stall_lines(found), "", f"![{task} stalls](results/{picture.name})", ""]
+        elif any(a.reward in ENCODER_OF for a in begun):
+            text += [
+                "Where the policies stall: no reward-model policy of this task is in the cache, and the stall "
+                f"record (`results/{stall_record_path(out).name}`) holds none of them.",
+                "",
+            ]
     out.write_text("\n".join(text) + "\n")
     print(f"wrote {out}")
 

@@ -74,10 +74,13 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
     (row,) = [line for line in results.read_text().splitlines() if line.startswith(dense)]
     assert f"under way, at {reached / 1000:.0f}k" in row and "after the run" in row, row
 
-    # the runs' cache lost (a new machine): the report keeps every run's figures from the run record,
+    # the cache lost (a new machine): the report keeps every run's figures from the run record,
     # the dense run's as it finished, not as it was cut (the record keeps the furthest); a run
-    # recorded under another name of its arm and seed (its reward model keyed otherwise) is kept too
-    shutil.rmtree(tmp_path / "cache" / "robosuite" / "runs")
+    # recorded under another name of its arm and seed (its reward model keyed otherwise) is kept too;
+    # the stall lines from the stall record; and it fits no encoder and records no demos to say so
+    stall_lines = [line for line in results.read_text().splitlines() if line.startswith("- ")]
+    assert len(stall_lines) == 5, stall_lines  # the four SAC reward models and BiPaRS
+    shutil.rmtree(tmp_path / "cache" / "robosuite")
     record_path = tmp_path / "results" / "robosuite-runs.json"
     assert str(tmp_path) not in record_path.read_text()  # committed beside the report: no path of this machine
     record = json.loads(record_path.read_text())
@@ -92,6 +95,9 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         renamed = ", seed 0 under an earlier name" if "horizon" in label else ""
         kept = after[label[:-1] + "; 1 from the run record, its cache lost" + renamed + ")"]
         assert kept.split("|")[2:] == line.split("|")[2:], (line, kept)
+    assert [line for line in lines if line.startswith("- ")] == stall_lines
+    assert not (tmp_path / "cache" / "robosuite" / "encoders").exists()
+    assert not (tmp_path / "cache" / "robosuite" / "data").exists()
 
 
 def test_throughput_smoke_measures_every_column_and_checks_identity():

@@ -30,6 +30,17 @@ class Stall:
     off_demos: list[np.ndarray]
     success: list[bool]
 
+    def to_record(self) -> dict:
+        """Plain lists (4 decimals: the figure's resolution), for a record committed beside the report."""
+        rounded = [[round(float(x), 4) for x in d] for d in self.distance]
+        off = [[round(float(x), 4) for x in o] for o in self.off_demos]
+        return {"label": self.label, "distance": rounded, "off_demos": off, "success": list(self.success)}
+
+    @classmethod
+    def from_record(cls, entry: dict) -> Stall:
+        arrays = [[np.asarray(x, dtype=float) for x in entry[k]] for k in ("distance", "off_demos")]
+        return cls(entry["label"], *arrays, [bool(s) for s in entry["success"]])
+
     def _episodes(self, succeeded: bool | None) -> list[int]:
         return [i for i, s in enumerate(self.success) if succeeded is None or s == succeeded]
 
