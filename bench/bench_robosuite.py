@@ -754,9 +754,10 @@ def stall_lines(found: list[Stall]) -> list[str]:
     """One line per policy: where its episodes end in its model's distance and how far off the demos."""
     demos = found[0]
     lines = [
-        f"Where the policies stall ({STALL_EPISODES} deterministic episodes each; distances are medians over "
-        f"each episode's second half): the demos' own states lie {demos.end_off_demos():.2f} from the other "
-        "demos' nearest state (normalised units)."
+        f"Where the policies stall ({STALL_EPISODES} deterministic episodes each; a failure's distances are "
+        "medians over its second half, a success's learned distance is the one at the success): the demos' own "
+        f"states lie {demos.end_off_demos():.2f} from the other demos' nearest state over their second halves "
+        "(normalised units)."
     ]
     for stall in found[1:]:
         lines.append(f"- {stall.label}: {stall_summary(stall)}.")
