@@ -103,6 +103,12 @@ ARMS_AFTER_DOOR = {
         "ppo-model-object-support",
         "ppo-sparse",
         "sac-model-object-support-tdrp",
+        # the recipe's Lift policy (1-2% success from 91k to 248k env steps, a run whose cache went
+        # with its machine) brings the gripper to 4-9 cm of the cube with its fingers already
+        # closed and never lifts it: the object state holds no finger, so a grasp earns nothing
+        # until the cube rises. Door's seeds did worse with the opening read (README); a grasp is
+        # most of Lift
+        "sac-model-object-grip-support",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
 }
