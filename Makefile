@@ -58,13 +58,16 @@ bench-paper: $(STAMP)
 
 # Long: distance quality of every method on four mazes (about 40 min) and the PPO shaping
 # comparisons on maze:medium, maze:detour and the detour with 16 distractors (about an hour each
-# on 2 cores), the PPO settings behind the maze preset (about an hour), and distance and shaping
-# over ten generated layouts (bench/LAYOUTS.md; hours).
+# on 2 cores); SAC on the detour (raw, qrl, the true distance; 100k env steps, a third of PPO's:
+# SAC makes one gradient step per env step, about 50 env steps/s, so 9 runs take 5 hours or so);
+# the PPO settings behind the maze preset (about an hour), and distance and shaping over ten
+# generated layouts (bench/LAYOUTS.md; hours).
 bench-research: $(STAMP)
 	$(BIN)/python -m bench.bench_distance
 	$(BIN)/python -m bench.bench_shaping --maze medium
 	$(BIN)/python -m bench.bench_shaping --maze detour --arms raw,tdrp,qrl,qrl-mixed,true --skip-overhead
 	$(BIN)/python -m bench.bench_shaping --maze detour --distractors 16 --arms raw,tdrp,qrl,qrl-online,true --skip-overhead
+	$(BIN)/python -m bench.bench_shaping --maze detour --arms sac-raw,sac-qrl,sac-true --steps 100000 --skip-overhead
 	$(BIN)/python -m bench.bench_presets
 	$(BIN)/python -m bench.bench_layouts
 

@@ -4,7 +4,7 @@ and potential forms; the stitched shortest-path encoder (`--method qrl`), also f
 action episodes added (`qrl-mixed`), and either trained online beside PPO (`-online`: `train
 --online --online-method qrl` on the same logged data and the policy's own episodes); and a
 reference arm shaped with the maze's true shortest-path distance; and SAC (SB3's defaults) with the
-raw reward, the qrl reward and the true distance (`sac-*`), and PPO with bounded actions (`train
+raw reward, the qrl reward and the true distance (`sac-*`, run only when named in --arms), and PPO with bounded actions (`train
 --squash`) on the same three rewards (`*-squash`). Encoders are fitted on the shipped
 random-start expert data of that maze (with `--distractors N`: the same protocol collected on
 `maze:<maze>?distractors=N`, as bench.bench_distance does). Prints success at 50k/100k/300k steps, the
@@ -75,6 +75,16 @@ ARMS = (
     "qrl-squash",
     "true-squash",
 )
+# SAC's arms run by name only: a maze SAC run is about 50 env steps/s against PPO's 2,400 (one
+# gradient step per env step), so 300k steps are 1.5 hours a run, and the default set stays PPO's
+SAC_ARMS = tuple(name for name in ARMS if name.startswith("sac-"))
+
+
+def learners_of(chosen: list[str]) -> str:
+    """The learners and presets the chosen arms train with, as the report's header says them."""
+    sac = sum(name in SAC_ARMS for name in chosen)
+    parts = ["PPO preset maze"] * (sac < len(chosen)) + ["SAC preset sb3 (SB3's defaults)"] * (sac > 0)
+    return ", ".join(parts)
 
 
 def env_spec(maze: str, distractors: int) -> str:
@@ -177,23 +187,25 @@ def main() -> None:
     parser.add_argument("--encoder-step", type=int, default=25)
     parser.add_argument("--maze", default="medium", help="medium or detour (a shipped dataset's layout).")
     parser.add_argument("--distractors", type=int, default=0, help="Noise dims appended to the observation.")
-    parser.add_argument("--arms", default=",".join(ARMS), help=f"Comma-separated subset of {', '.join(ARMS)}.")
+    parser.add_argument(
+        "--arms",
+        default=",".join(name for name in ARMS if name not in SAC_ARMS),
+        help=f"Comma-separated subset of {', '.join(ARMS)} (default: all but {', '.join(SAC_ARMS)}).",
+    )
     parser.add_argument("--skip-overhead", action="store_true", help="Skip the wall-time comparison.")
     args = parser.parse_args()
     env, maze_tag = env_spec(args.maze, args.distractors), tag_of(args.maze, args.distractors)
     OUT.mkdir(parents=True, exist_ok=True)
     marks = [m for m in (50_000, 100_000, 300_000) if m <= args.steps]
-    print(
-        f"{env}, PPO preset maze (SAC arms: preset sb3), {args.steps:,} steps, seeds 0..{args.seeds - 1}; success "
-        "over the last 100 "
-        "training episodes"
-    )
+    chosen = args.arms.split(",")
+    learners = learners_of(chosen)
+    print(f"{env}, {learners}, {args.steps:,} steps, seeds 0..{args.seeds - 1}; success over the last 100 episodes")
     print(
         f"{'arm':34s}" + "".join(f"{'@' + str(m // 1000) + 'k':>16s}" for m in marks) + f"{'best':>16s}{'to 80%':>18s}"
     )
     fig, ax = plt.subplots(figsize=(7, 4.2))
     timing = {}
-    for arm in arms(args.maze, args.encoder_step, args.arms.split(","), args.distractors):
+    for arm in arms(args.maze, args.encoder_step, chosen, args.distractors):
         curves, seconds = zip(*(run(arm, env, seed, args.steps, maze_tag) for seed in range(args.seeds)), strict=True)
         timing[arm.name] = float(np.mean(seconds))
         cells = [per_seed([at(c, m) for c in curves]) for m in marks] + [per_seed([best(c) for c in curves])]
@@ -204,12 +216,13 @@ def main() -> None:
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.15)
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (last 100 episodes)")
-    ax.set_title(f"{env}: PPO with shaped rewards\n({args.seeds} seeds; band: min to max)", fontsize=10)
+    ax.set_title(f"{env}: {learners}, shaped rewards\n({args.seeds} seeds; band: min to max)", fontsize=10)
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(OUT / f"success-{maze_tag}.png", dpi=130)
-    print(f"wrote {OUT / f'success-{maze_tag}.png'}")
+    figure = OUT / f"success-{maze_tag}{'-sac' if set(chosen) <= set(SAC_ARMS) else ''}.png"
+    fig.savefig(figure, dpi=130)
+    print(f"wrote {figure}")
     if not args.skip_overhead:
         overhead(args.steps // 3)
 
