@@ -4,9 +4,9 @@ and potential forms; the stitched shortest-path encoder (`--method qrl`), also f
 action episodes added (`qrl-mixed`), and either trained online beside PPO (`-online`: `train
 --online --online-method qrl` on the same logged data and the policy's own episodes); and a
 reference arm shaped with the maze's true shortest-path distance; and SAC (SB3's defaults) with the
-raw reward, the qrl reward and the true distance (`sac-*`, run only when named in --arms), and PPO with bounded actions (`train
---squash`) on the same three rewards (`*-squash`). Encoders are fitted on the shipped
-random-start expert data of that maze (with `--distractors N`: the same protocol collected on
+raw reward, the qrl reward and the true distance (`sac-*`, run only when named in --arms), and
+PPO with bounded actions (`train --squash`) on the same three rewards (`*-squash`). Encoders are
+fitted on the shipped random-start expert data of that maze (with `--distractors N`: the same protocol collected on
 `maze:<maze>?distractors=N`, as bench.bench_distance does). Prints success at 50k/100k/300k steps, the
 best success of the run (what `train` keeps as its best policy) and the steps to first reach 80%, writes a
 PNG of success against steps, and times `train` with the reward model against without (same steps,
