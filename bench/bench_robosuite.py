@@ -36,8 +36,8 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-22 the
-runs in the run record had taken about 20 run-hours (3.2M env steps; two runs at a time), Door's
-alone.
+runs in the run record had taken about 24 run-hours (3.8M env steps; two runs at a time): Door's,
+and Lift's recipe and gripper-opening arms.
 """
 
 from __future__ import annotations
@@ -103,11 +103,11 @@ ARMS_AFTER_DOOR = {
         "ppo-model-object-support",
         "ppo-sparse",
         "sac-model-object-support-tdrp",
-        # the recipe's Lift policy (1-2% success from 91k to 248k env steps, a run whose cache went
-        # with its machine) brings the gripper to 4-9 cm of the cube with its fingers already
-        # closed and never lifts it: the object state holds no finger, so a grasp earns nothing
-        # until the cube rises. Door's seeds did worse with the opening read (README); a grasp is
-        # most of Lift
+        # the recipe's Lift policy (1 to 2% success from its first at 91k to 300k env steps) hovers
+        # 5 to 10 cm above the cube with its fingers shut and never lifts it: the object state
+        # holds no finger, so a grasp earns nothing until the cube rises. Door's seed did worse
+        # with the opening read (README); a grasp is most of Lift. Measured: the fingers open and
+        # the hover comes down to 3 to 4 cm by 200k, 3% at 300k (README)
         "sac-model-object-grip-support",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
