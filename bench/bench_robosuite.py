@@ -103,7 +103,7 @@ ARMS_AFTER_DOOR = {
         "ppo-model-object-support",
         "ppo-sparse",
         "sac-model-object-support-tdrp",
-        # the recipe's Lift policy (1 to 2% success from its first at 91k to 300k env steps) hovers
+        # the recipe's Lift policy (1 to 3% success from its first at 91k to 300k env steps) hovers
         # 5 to 10 cm above the cube with its fingers shut and never lifts it: the object state
         # holds no finger, so a grasp earns nothing until the cube rises. Door's seed did worse
         # with the opening read (README); a grasp is most of Lift. Measured: the fingers open and
