@@ -52,6 +52,7 @@ import time
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -109,6 +110,12 @@ ARMS_AFTER_DOOR = {
         # with the opening read (README); a grasp is most of Lift. Measured: the fingers open and
         # the hover comes down to 3 to 4 cm by 200k, 3% at 300k (README)
         "sac-model-object-grip-support",
+        # its policies come within 2 to 4 cm of the cube and no closer; one in five knocked the cube
+        # aside, which the guard rated at 2.0 to 2.85 times the start's distance (the unguarded
+        # distance 0.6 to 1.0): the clean demos never move the cube but to lift it, so a brush
+        # against it is off their tube. From demos with action noise, the same knock rates at 0.7
+        # to 1.1 and the hovers at 0.33 to 0.38 of the start instead of 0.54 to 0.58 (README)
+        "sac-model-object-grip-noisy-support",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
 }
@@ -167,6 +174,16 @@ ARMS = (
         "SAC, reward model (qrl on the object state and the gripper's opening, guarded by the demos)",
         "sac",
         "model-object-grip",
+        support=True,
+    ),
+    # the same, fitted on and guarded by demos recorded with action noise (DEMO_ACTION_NOISE): the
+    # guard's tube covers the states beside the demos' path and the way back from them
+    Arm(
+        "sac-model-object-grip-noisy-support",
+        "SAC, reward model (qrl on the object state and the gripper's opening, from noisy demos, guarded by them)",
+        "sac",
+        "model-object-grip-noisy",
+        seeds=1,
         support=True,
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
@@ -305,15 +322,44 @@ def play_of(root: Path, task: str, scale: Scale) -> Path:
     return collected(root, f"{task}-play", demo_env(task, scale), "random", scale.play_episodes, seed=DEMO_SEED)
 
 
-# the encoder behind each reward-model arm: (cache name, method, fitted on random play too, the
-# columns it ignores: `fit-encoder --ignore-columns` entries)
+# Gaussian noise on the expert's actions (`collect --action-noise`, half-widths of the bounds) for
+# the noisy demos: the expert is closed-loop, so each demo drifts off its path and comes back (as
+# DART records them, Laskey et al. 2017), and the demos cover states beside the path and the way
+# back from them. On Lift the expert still lifts the cube in 87 of 100 episodes; its demos' tube
+# (reward/support.py) is 0.85 normalised units against the clean demos' 0.44 to 0.54
+DEMO_ACTION_NOISE = 0.3
+
+
+def noisy_demos_of(root: Path, task: str, scale: Scale) -> Path:
+    """The task's expert demos with DEMO_ACTION_NOISE on every action, from the demos' starts."""
+    env = demo_env(task, scale)
+    return collected(
+        root, f"{task}-expert-noisy", env, "expert", scale.demos, seed=DEMO_SEED, action_noise=DEMO_ACTION_NOISE
+    )
+
+
+class EncoderRecipe(NamedTuple):
+    """How an arm's encoder is made: its cache name, the method, whether random play is fitted on
+    beside the demos, the columns it ignores (`fit-encoder --ignore-columns` entries), and whether
+    its demos are the noisy ones (then its goals and its guard's support are theirs too)."""
+
+    name: str
+    method: str
+    with_play: bool
+    ignored: tuple[str, ...]
+    noisy: bool = False
+
+
+# the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
+BUT_GRIP = ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")
+# the encoder behind each reward-model arm
 ENCODER_OF = {
-    "model": ("qrl", "qrl", False, ()),
-    "model-play": ("qrl-play", "qrl", True, ()),
-    "model-object": ("qrl-object", "qrl", False, (ROBOT_STATE,)),
-    # the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
-    "model-object-grip": ("qrl-object-grip", "qrl", False, ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")),
-    **{f"model-object-{m}": (f"{m}-object", m, False, (ROBOT_STATE,)) for m in ("tdrp", "mlr", "dreamer")},
+    "model": EncoderRecipe("qrl", "qrl", False, ()),
+    "model-play": EncoderRecipe("qrl-play", "qrl", True, ()),
+    "model-object": EncoderRecipe("qrl-object", "qrl", False, (ROBOT_STATE,)),
+    "model-object-grip": EncoderRecipe("qrl-object-grip", "qrl", False, BUT_GRIP),
+    "model-object-grip-noisy": EncoderRecipe("qrl-object-grip-noisy", "qrl", False, BUT_GRIP, noisy=True),
+    **{f"model-object-{m}": EncoderRecipe(f"{m}-object", m, False, (ROBOT_STATE,)) for m in ("tdrp", "mlr", "dreamer")},
 }
 
 
@@ -324,12 +370,12 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
     encoders = sorted({ENCODER_OF[a.reward] for a in arms if a.reward in ENCODER_OF and scale.seeds_of(task, a)})
     if not encoders:
         return {}
-    data = load_dataset(demos_of(root, task, scale))
     models = {}
-    names = list(data.meta.obs_names)
-    for name, method, with_play, ignored in encoders:
+    for name, method, with_play, ignored, noisy in encoders:
+        data = load_dataset((noisy_demos_of if noisy else demos_of)(root, task, scale))
         fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
         # the cache keys the columns' names, as they were keyed before entries could name observables
+        names = list(data.meta.obs_names)
         columns = tuple(names[i] for i in named_columns(data, FitConfig(ignore_columns=ignored)))
         config = FitConfig(method=method, step=25, epochs=scale.fit_epochs, ignore_columns=columns)
         encoder, _ = fitted(root, f"{task}-{name}", fitted_on, config)
@@ -337,7 +383,7 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         preset = task if task in TABLE_2_HERE else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
         models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
-        if any(a.support and ENCODER_OF[a.reward][0] == name for a in arms):
+        if any(a.support and ENCODER_OF[a.reward].name == name for a in arms):
             models[name + SUPPORTED] = guarded(models[name], data)  # as `shape --support demos.mcap`
     return models
 
@@ -369,7 +415,7 @@ SUPPORTED = "+support"  # a guarded reward model's key in reward_models' result,
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
     if arm.reward not in ENCODER_OF:
         return None
-    return models.get(ENCODER_OF[arm.reward][0] + (SUPPORTED if arm.support else ""))
+    return models.get(ENCODER_OF[arm.reward].name + (SUPPORTED if arm.support else ""))
 
 
 def runs_part(
