@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
-from conftest import ENV, run_tdrp
+from conftest import ENV, run_tdrp, tdrp_command
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from tdrp_cli.data.reader import load_dataset
@@ -159,6 +162,24 @@ def test_support_guards_the_distance_off_the_data(shaping_models, tiny_dataset, 
     far = gap > 2 * tube
     assert far.mean() > 0.5 and np.all(supported[far] >= logged[far] - 1e-6) and np.all(supported >= d - 1e-9)
     assert np.allclose(supported[gap < tube], d[gap < tube])
+
+
+def test_the_guards_slope_does_not_depend_on_the_thread_count(tiny_dataset, tmp_path):
+    # at the default encoder's width an episode's products run on as many BLAS threads as there
+    # are, and the slope's differences of nearby distances carry their rounding: a reward model
+    # made on one thread and one made on two would differ, and so would every run keyed by it.
+    # Each in a process of its own: a forked one keeps the thread pools of the process it came from
+    assert run_tdrp("fit-encoder", tiny_dataset, "-o", tmp_path / "enc.pt", "--epochs", "1").code == 0  # default width
+    assert run_tdrp("goals", tmp_path / "enc.pt", tiny_dataset, "-o", tmp_path / "goals.pt").code == 0
+    slopes = []
+    for threads in ("1", "2"):
+        command = [*tdrp_command(), "shape", tmp_path / "enc.pt", tmp_path / "goals.pt", "--support", tiny_dataset]
+        command += ["-o", tmp_path / f"r{threads}.pt", "--json"]
+        env = {**os.environ, "OMP_NUM_THREADS": threads}
+        done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
+        assert done.returncode == 0, done.stderr
+        slopes.append(json.loads(done.stdout)["support"]["slope"])
+    assert slopes[0] == slopes[1] > 0
 
 
 def test_the_guards_nearest_logged_state_is_the_exact_nearest():

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from tdrp_cli.data.reader import Dataset
 from tdrp_cli.encoder.model import Encoder
@@ -81,12 +82,16 @@ def on_data_slope(distance, encoder: Encoder, data: Dataset) -> float:
     the distance changes per normalised unit along the data. Off the data the guard charges as
     much as moving along it earns, so leaving the data never pays."""
     changes, moves, normalise = [], [], normaliser(encoder)
-    for e in range(data.num_episodes):
-        states = data.episode_states(e)
-        if len(states) < 2:
-            continue
-        changes.append(np.abs(np.diff(distance(states))))
-        moves.append(np.linalg.norm(np.diff(normalise(states), axis=0), axis=1))
+    # on one BLAS thread: the differences of nearby float32 distances carry the rounding of the
+    # distance's products, which differs with the thread count (Lift's demos: 0.28268 on one,
+    # 0.28266 on two), and the same `shape --support` would write different reward models
+    with threadpool_limits(limits=1):
+        for e in range(data.num_episodes):
+            states = data.episode_states(e)
+            if len(states) < 2:
+                continue
+            changes.append(np.abs(np.diff(distance(states))))
+            moves.append(np.linalg.norm(np.diff(normalise(states), axis=0), axis=1))
     if not changes:
         raise OptionError(f"{data.shards[0]}: no episode has two states to measure the distance's slope on")
     change, move = np.concatenate(changes), np.concatenate(moves)
