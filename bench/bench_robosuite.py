@@ -350,6 +350,11 @@ class EncoderRecipe(NamedTuple):
     noisy: bool = False
 
 
+def recipe_demos(root: Path, task: str, scale: Scale, recipe: EncoderRecipe) -> Path:
+    """The demos a recipe's encoder is fitted on (beside play, if it has play), its goals and its guard come from."""
+    return (noisy_demos_of if recipe.noisy else demos_of)(root, task, scale)
+
+
 # the robot's own state but the gripper's opening (robot0_gripper_qpos: the fingers' joints)
 BUT_GRIP = ("robot?_joint*", "robot?_eef*", "robot?_gripper_qvel")
 # the encoder behind each reward-model arm
@@ -371,8 +376,9 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
     if not encoders:
         return {}
     models = {}
-    for name, method, with_play, ignored, noisy in encoders:
-        data = load_dataset((noisy_demos_of if noisy else demos_of)(root, task, scale))
+    for recipe in encoders:
+        name, method, with_play, ignored, _ = recipe
+        data = load_dataset(recipe_demos(root, task, scale, recipe))
         fitted_on = load_dataset([demos_of(root, task, scale), play_of(root, task, scale)]) if with_play else data
         # the cache keys the columns' names, as they were keyed before entries could name observables
         names = list(data.meta.obs_names)
@@ -763,7 +769,7 @@ def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict, r
     arm has one. `record` (the stall record's entry of `task`) keeps each arm's stall and gives it
     back where the cache has none, or only a policy trained for fewer env steps (a run restarted
     on a machine whose cache began empty)."""
-    found, fresh_model, demos = [], None, None
+    found, fresh_model, first_demos = [], None, None
     for arm in (a for a in arms if a.reward in ENCODER_OF):
         model, candidates = arm_reward(models, arm), []
         for seed in range(scale.seeds_of(task, arm) if model is not None else 0):
@@ -780,15 +786,16 @@ def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict, r
         if arm.online and run.online_reward.is_file():
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
-        demos = demos or load_dataset(demos_of(root, task, scale))
+        demos = load_dataset(recipe_demos(root, task, scale, ENCODER_OF[arm.reward]))
         stall = stall_of(f"{arm.label}, seed {seed}, {policy[1]}", model, demos, load_dataset(episodes))
         record[arm.key] = {"steps": policy[2], **stall.to_record()}
         found.append(stall)
-        fresh_model = fresh_model or model
+        if fresh_model is None:
+            fresh_model, first_demos = model, demos
     if not found:
         return []
-    if fresh_model is not None:  # the demos under the first reward model this cache has
-        record[DEMOS_STALL] = {"steps": 0, **demos_stall(fresh_model, demos, STALL_EPISODES).to_record()}
+    if fresh_model is not None:  # the figure's grey lines: the demos under the first reward model this cache has
+        record[DEMOS_STALL] = {"steps": 0, **demos_stall(fresh_model, first_demos, STALL_EPISODES).to_record()}
     return [Stall.from_record(record[DEMOS_STALL]), *found]
 
 
@@ -804,12 +811,11 @@ def stall_record_path(results: Path) -> Path:
 
 def stall_lines(found: list[Stall]) -> list[str]:
     """One line per policy: where its episodes end in its model's distance and how far off the demos."""
-    demos = found[0]
     lines = [
         f"Where the policies stall ({STALL_EPISODES} deterministic episodes each; a failure's distances are "
-        "medians over its second half, a success's learned distance is the one at the success): the demos' own "
-        f"states lie {demos.end_off_demos():.2f} from the other demos' nearest state over their second halves "
-        "(normalised units)."
+        "medians over its second half, a success's learned distance is the one at the success; the distance to "
+        "the nearest state of the demos its encoder was fitted on is in that encoder's normalised units, beside "
+        "the demos' own: a demo's second half against the other demos, under the same encoder)."
     ]
     for stall in found[1:]:
         lines.append(f"- {stall.label}: {stall_summary(stall)}.")
@@ -825,14 +831,21 @@ def stall_summary(stall: Stall) -> str:
         who = "the failures'" if any(stall.success) else "the"
         text += (
             f"; {who} learned distance ends at {failed:.0%} of the start's, "
-            f"{stall.end_off_demos(succeeded=False):.2f} from the nearest demo state"
+            f"{stall.end_off_demos(succeeded=False):.2f} from the nearest demo state{_beside_demos(stall)}"
         )
     at_success = stall.success_fraction()
     if at_success is not None:
         text += f"; at a success it is {at_success:.0%} of the start's"
         if failed is None:
-            text += f", the episodes' last halves {stall.end_off_demos(succeeded=True):.2f} from the nearest demo state"
+            text += (
+                f", the episodes' last halves {stall.end_off_demos(succeeded=True):.2f} from the nearest demo "
+                f"state{_beside_demos(stall)}"
+            )
     return text
+
+
+def _beside_demos(stall: Stall) -> str:
+    return "" if stall.demos_off is None else f" (the demos' own: {stall.demos_off:.2f})"
 
 
 def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Path, command: str) -> None:

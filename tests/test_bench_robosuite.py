@@ -51,6 +51,7 @@ def test_smoke_runs_every_arm_kind_and_reports(tmp_path):
         head = f"- SAC, reward model ({model}), seed 0, final:"
         (stall,) = [line for line in text.splitlines() if line.startswith(head)]
         assert "of 3 succeed" in stall and "from the nearest demo state" in stall, stall
+        assert "(the demos' own: " in stall, stall  # judged beside its own demos' spread
     assert (tmp_path / "results" / "robosuite-door-stall.png").read_bytes()[:4] == b"\x89PNG"
     rows_before = dict(rows)
     started = time.perf_counter()
@@ -177,4 +178,9 @@ def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_su
     assert both == (
         "1 of 2 succeed; the failures' learned distance ends at 40% of the start's, 0.50 from the nearest demo "
         "state; at a success it is 19% of the start's"
+    )
+    # judged beside the demos' own distance to each other, under the same encoder, where the stall has it
+    assert stall_summary(Stall("p", [stuck], [off[1]], [False], demos_off=0.3)) == (
+        "0 of 1 succeed; the learned distance ends at 40% of the start's, 0.50 from the nearest demo state "
+        "(the demos' own: 0.30)"
     )

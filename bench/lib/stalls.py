@@ -29,17 +29,22 @@ class Stall:
     distance: list[np.ndarray]
     off_demos: list[np.ndarray]
     success: list[bool]
+    # the demos' own distance to each other (`demos_stall`'s end_off_demos) under the same model:
+    # the figure `off_demos` is judged against, since each encoder normalises its own columns by its
+    # own data. None for a record kept before stalls carried it
+    demos_off: float | None = None
 
     def to_record(self) -> dict:
         """Plain lists (4 decimals: the figure's resolution), for a record committed beside the report."""
         rounded = [[round(float(x), 4) for x in d] for d in self.distance]
         off = [[round(float(x), 4) for x in o] for o in self.off_demos]
-        return {"label": self.label, "distance": rounded, "off_demos": off, "success": list(self.success)}
+        entry = {"label": self.label, "distance": rounded, "off_demos": off, "success": list(self.success)}
+        return entry if self.demos_off is None else {**entry, "demos_off": round(self.demos_off, 4)}
 
     @classmethod
     def from_record(cls, entry: dict) -> Stall:
         arrays = [[np.asarray(x, dtype=float) for x in entry[k]] for k in ("distance", "off_demos")]
-        return cls(entry["label"], *arrays, [bool(s) for s in entry["success"]])
+        return cls(entry["label"], *arrays, [bool(s) for s in entry["success"]], entry.get("demos_off"))
 
     def _episodes(self, succeeded: bool | None) -> list[int]:
         return [i for i, s in enumerate(self.success) if succeeded is None or s == succeeded]
@@ -76,14 +81,16 @@ def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
 
 
 def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) -> Stall:
-    """`episodes` (a policy's) seen by `model` and measured against every state of `demos`."""
+    """`episodes` (a policy's) seen by `model` and measured against every state of `demos` (the
+    ones its encoder was fitted on), beside the demos' own distance to each other."""
     nearest = NearestLogged(_normalised(model, demos.obs))  # the reward's support guard's search
     distance, off = [], []
     for e in range(episodes.num_episodes):
         obs = episodes.obs[episodes.episode_slice(e)]
         distance.append(model.distance(obs))
         off.append(nearest(_normalised(model, obs))[0])
-    return Stall(label, distance, off, [bool(s) for s in episodes.episode_success])
+    own = demos_stall(model, demos).end_off_demos()
+    return Stall(label, distance, off, [bool(s) for s in episodes.episode_success], own)
 
 
 def demos_stall(model: RewardModel, demos: Dataset, count: int = 3) -> Stall:
