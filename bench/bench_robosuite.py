@@ -36,8 +36,8 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-22 the
-runs in the run record had taken about 24 run-hours (3.8M env steps; two runs at a time): Door's,
-and Lift's recipe and gripper-opening arms.
+runs in the run record had taken about 28 run-hours (4.4M env steps; two runs at a time): Door's,
+and Lift's recipe, gripper-opening, noisy-demos and sparse arms.
 """
 
 from __future__ import annotations
