@@ -114,7 +114,8 @@ ARMS_AFTER_DOOR = {
         # aside, which the guard rated at 2.0 to 2.85 times the start's distance (the unguarded
         # distance 0.6 to 1.0): the clean demos never move the cube but to lift it, so a brush
         # against it is off their tube. From demos with action noise, the same knock rates at 0.7
-        # to 1.1 and the hovers at 0.33 to 0.38 of the start instead of 0.54 to 0.58 (README)
+        # to 1.1 and the hovers at 0.33 to 0.38 of the start instead of 0.54 to 0.58 (README).
+        # Measured: 1%, 2%, 1% at 100k/200k/300k, 0 of 20 deterministic: level with the sparse reward
         "sac-model-object-grip-noisy-support",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
