@@ -66,7 +66,7 @@ from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
 from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
-from tdrp_cli.data.reader import load_dataset  # noqa: E402
+from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, named_columns  # noqa: E402
 from tdrp_cli.envs import parse_env_spec  # noqa: E402
 from tdrp_cli.eval.policy import evaluate_policy  # noqa: E402
@@ -117,6 +117,8 @@ ARMS_AFTER_DOOR = {
         # to 1.1 and the hovers at 0.33 to 0.38 of the start instead of 0.54 to 0.58 (README).
         # Measured: 1%, 2%, 1% at 100k/200k/300k, 0 of 20 deterministic: level with the sparse reward
         "sac-model-object-grip-noisy-support",
+        # its hovers are downhill to the cube, but by a quarter of the hand-written reward's slope there
+        "sac-model-object-grip-noisy-support-steep",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
 }
@@ -137,6 +139,9 @@ class Arm:
     # a success ends the episode (`terminate_on_success`, said explicitly: its default follows the
     # reward); robosuite's own episodes run to the horizon
     dense_ends_at_success: bool = False
+    # lambda set so that lambda * d(s_0) is this (`shape --lambda`); None: the task's rule (Table 2
+    # on the tasks of TABLE_2_HERE, else START_SHAPING)
+    start_shaping: float | None = None
 
 
 ARMS = (
@@ -186,6 +191,21 @@ ARMS = (
         "model-object-grip-noisy",
         seeds=1,
         support=True,
+    ),
+    # its hovers are not a minimum of its reward: from each of its final policy's stall states, the
+    # gripper moved straight to the cube lowers the guarded distance all the way (0.84 to 0.66 from
+    # 2.5 cm above it), but at lambda * d(s_0) = 0.5 those last 2.5 cm pay 0.027 a step, where
+    # robosuite's hand-written reaching term pays 0.11 (1 - tanh(10 d), over 2.25): the same reward
+    # model four times steeper (README)
+    Arm(
+        "sac-model-object-grip-noisy-support-steep",
+        "SAC, reward model (qrl on the object state and the gripper's opening, from noisy demos, guarded by them), "
+        "lambda * d(s_0) = 2",
+        "sac",
+        "model-object-grip-noisy",
+        seeds=1,
+        support=True,
+        start_shaping=2.0,
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
@@ -390,9 +410,18 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
         preset = task if task in TABLE_2_HERE else None
         lam = None if preset else start_scaled_lambda(goals.start_distance)
         models[name] = RewardModel.from_goals(encoder, goals, lam, preset, env_spec=env_of(task, scale), step=25)
-        if any(a.support and ENCODER_OF[a.reward].name == name for a in arms):
-            models[name + SUPPORTED] = guarded(models[name], data)  # as `shape --support demos.mcap`
+        for arm in arms:
+            if ENCODER_OF.get(arm.reward) == recipe and model_key(arm) not in models:
+                models[model_key(arm)] = arm_variant(models[name], goals.start_distance, data, arm)
     return models
+
+
+def arm_variant(model: RewardModel, start_distance: float, demos: Dataset, arm: Arm) -> RewardModel:
+    """The task's reward model as `arm` shapes it: lambda rescaled where the arm sets lambda * d(s_0)
+    (as `shape --lambda`), guarded by the demos where it asks (as `shape --support demos.mcap`)."""
+    if arm.start_shaping is not None:
+        model = replace(model, lam=start_scaled_lambda(start_distance, arm.start_shaping))
+    return guarded(model, demos) if arm.support else model
 
 
 def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None = None) -> dict:
@@ -416,13 +445,17 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     }
 
 
-SUPPORTED = "+support"  # a guarded reward model's key in reward_models' result, after its encoder's name
+def model_key(arm: Arm) -> str:
+    """An arm's reward model's key in reward_models' result: its encoder's name, then whether it is
+    guarded and at what lambda * d(s_0), where not the task's."""
+    key = ENCODER_OF[arm.reward].name + ("+support" if arm.support else "")
+    return key + (f"@{arm.start_shaping:g}" if arm.start_shaping is not None else "")
 
 
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:
     if arm.reward not in ENCODER_OF:
         return None
-    return models.get(ENCODER_OF[arm.reward].name + (SUPPORTED if arm.support else ""))
+    return models.get(model_key(arm))
 
 
 def runs_part(

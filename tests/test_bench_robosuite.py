@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from conftest import ROOT
 
 from bench.lib.markdown import malformed
@@ -184,3 +185,26 @@ def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_su
         "0 of 1 succeed; the learned distance ends at 40% of the start's, 0.50 from the nearest demo state "
         "(the demos' own: 0.30)"
     )
+
+
+def test_an_arm_that_sets_the_start_shaping_rescales_lambda_alone(shaping_models, tiny_dataset):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from bench.bench_robosuite import ARMS, arm_variant, model_key
+    from tdrp_cli.data.reader import load_dataset
+    from tdrp_cli.goals import GoalSet
+    from tdrp_cli.reward.model import RewardModel
+
+    model = RewardModel.load(shaping_models / "reward.pt")
+    start = GoalSet.load(shaping_models / "goals.pt").start_distance
+    demos = load_dataset(tiny_dataset)
+    (steep,) = [a for a in ARMS if a.start_shaping is not None]
+    plain = replace(steep, start_shaping=None)
+    assert model_key(steep) != model_key(plain)  # two reward models, not one under two arms
+    steeper, as_task = arm_variant(model, start, demos, steep), arm_variant(model, start, demos, plain)
+    assert steeper.lam * start == pytest.approx(steep.start_shaping) and as_task.lam == model.lam
+    assert steeper.support is not None and as_task.support is not None  # both guarded, as the arm asks
+    obs = demos.obs[::7]
+    np.testing.assert_allclose(steeper.distance(obs), as_task.distance(obs))  # the same distance, the same guard
