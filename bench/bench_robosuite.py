@@ -193,10 +193,10 @@ ARMS = (
         support=True,
     ),
     # its hovers are not a minimum of its reward: from each of its final policy's stall states, the
-    # gripper moved straight to the cube lowers the guarded distance all the way (0.84 to 0.66 from
-    # 2.5 cm above it), but at lambda * d(s_0) = 0.5 those last 2.5 cm pay 0.027 a step, where
-    # robosuite's hand-written reaching term pays 0.11 (1 - tanh(10 d), over 2.25): the same reward
-    # model four times steeper (README)
+    # gripper moved straight to the cube never raises the guarded distance (0.84 to 0.66 from 2.5 cm
+    # above it), but at lambda * d(s_0) = 0.5 being at the cube rather than 2.5 cm above it pays
+    # 0.027 more a step, where robosuite's hand-written reaching term pays 0.11 more (1 - tanh(10 d),
+    # over 2.25): the same reward model four times steeper (README)
     Arm(
         "sac-model-object-grip-noisy-support-steep",
         "SAC, reward model (qrl on the object state and the gripper's opening, from noisy demos, guarded by them), "
