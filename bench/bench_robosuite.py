@@ -688,13 +688,19 @@ def _rates_at(curves: list[dict], reached: list[float], mark: int) -> str:
     )
 
 
+def report_marks(steps: int) -> list[int]:
+    """The env steps the table reports success at: the issue's 100k, 200k, 300k within the budget,
+    and the budget's end (the smaller tasks' 150k) where it is none of them."""
+    return sorted({m for m in (100_000, 200_000, 300_000) if m <= steps} | {steps})
+
+
 def task_rows(
     root: Path, task: str, arms: list[Arm], begun: list[Arm], scale: Scale, models: dict, record: dict
 ) -> tuple[list[str], list[tuple[str, list]]]:
     """The report's table rows of one task, and the curves of each arm for its figure (`_started`
     reads and fills the run record); the arms not `begun` are rows of "not run yet"."""
     steps = scale.steps_of(task)
-    marks = [m for m in (100_000, 200_000, 300_000) if m <= steps] or [steps]
+    marks = report_marks(steps)
     levels = [f"to {level:.0%}" if level else "first success" for level in LEVELS]
     head = [task, *(f"@{m / 1000:g}k" for m in marks), *levels, "eval best", "eval final", "env steps/s / updates/s"]
     lines, curves, weighted = [], [], []

@@ -208,3 +208,11 @@ def test_an_arm_that_sets_the_start_shaping_rescales_lambda_alone(shaping_models
     assert steeper.support is not None and as_task.support is not None  # both guarded, as the arm asks
     obs = demos.obs[::7]
     np.testing.assert_allclose(steeper.distance(obs), as_task.distance(obs))  # the same distance, the same guard
+
+
+def test_the_table_reports_each_budgets_end_beside_the_issues_marks():
+    from bench.bench_robosuite import Scale, report_marks
+
+    assert report_marks(Scale().steps_of("Door")) == [100_000, 200_000, 300_000]
+    assert report_marks(Scale().steps_of("Wipe")) == [100_000, 150_000]  # the smaller tasks' budget: its end too
+    assert report_marks(Scale.smoke().steps) == [300]
