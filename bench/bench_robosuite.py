@@ -121,6 +121,7 @@ ARMS_AFTER_DOOR = {
         "sac-model-object-grip-noisy-support-steep",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
+    "Wipe": (RECIPE, "sac-sparse", "sac-model-object-support-potential"),
 }
 
 
@@ -142,6 +143,9 @@ class Arm:
     # lambda set so that lambda * d(s_0) is this (`shape --lambda`); None: the task's rule (Table 2
     # on the tasks of TABLE_2_HERE, else START_SHAPING)
     start_shaping: float | None = None
+    # the shaping formula (`shape --form`): `potential` where the env ends episodes at a failure,
+    # since the paper's r - lambda * d(s') charges every step, so ending an episode early pays
+    form: str = "paper"
 
 
 ARMS = (
@@ -206,6 +210,21 @@ ARMS = (
         seeds=1,
         support=True,
         start_shaping=2.0,
+    ),
+    # Wipe ends an episode when the arm breaks a contact rule (random actions: 61 steps median), and
+    # the recipe's policy learned to end each one in 8 steps: r - lambda * d(s') charges about 0.5 a
+    # step at the start, ending the episode charges nothing more. Potential-based shaping (Ng et al.
+    # 1999) pays lambda * (d(s) - gamma * d(s')): it sums to lambda * (d(s_0) - gamma^T d(s_T)) over
+    # an episode, so an episode ended far from the goal costs its distance there, and one ended at
+    # the goal costs nothing; the same reward model otherwise (README)
+    Arm(
+        "sac-model-object-support-potential",
+        "SAC, reward model (qrl on the object state, guarded by the demos), potential-based",
+        "sac",
+        "model-object",
+        seeds=1,
+        support=True,
+        form="potential",
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
@@ -418,9 +437,12 @@ def reward_models(root: Path, task: str, scale: Scale, arms: list[Arm]) -> dict[
 
 def arm_variant(model: RewardModel, start_distance: float, demos: Dataset, arm: Arm) -> RewardModel:
     """The task's reward model as `arm` shapes it: lambda rescaled where the arm sets lambda * d(s_0)
-    (as `shape --lambda`), guarded by the demos where it asks (as `shape --support demos.mcap`)."""
+    (as `shape --lambda`), in its form (as `shape --form`), guarded by the demos where it asks (as
+    `shape --support demos.mcap`)."""
     if arm.start_shaping is not None:
         model = replace(model, lam=start_scaled_lambda(start_distance, arm.start_shaping))
+    if arm.form != model.form:
+        model = replace(model, form=arm.form)
     return guarded(model, demos) if arm.support else model
 
 
@@ -447,9 +469,10 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
 
 def model_key(arm: Arm) -> str:
     """An arm's reward model's key in reward_models' result: its encoder's name, then whether it is
-    guarded and at what lambda * d(s_0), where not the task's."""
+    guarded, at what lambda * d(s_0) and in what form, where not the task's."""
     key = ENCODER_OF[arm.reward].name + ("+support" if arm.support else "")
-    return key + (f"@{arm.start_shaping:g}" if arm.start_shaping is not None else "")
+    key += f"@{arm.start_shaping:g}" if arm.start_shaping is not None else ""
+    return key + (f"~{arm.form}" if arm.form != "paper" else "")
 
 
 def arm_reward(models: dict[str, RewardModel], arm: Arm) -> RewardModel | None:

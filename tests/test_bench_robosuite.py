@@ -210,6 +210,43 @@ def test_an_arm_that_sets_the_start_shaping_rescales_lambda_alone(shaping_models
     np.testing.assert_allclose(steeper.distance(obs), as_task.distance(obs))  # the same distance, the same guard
 
 
+def test_the_potential_arm_shapes_by_the_same_distance_without_paying_for_an_early_end(shaping_models, tiny_dataset):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, arm_variant, model_key
+    from tdrp_cli.data.reader import load_dataset
+    from tdrp_cli.goals import GoalSet
+    from tdrp_cli.reward.model import RewardModel
+
+    model = RewardModel.load(shaping_models / "reward.pt")
+    start = GoalSet.load(shaping_models / "goals.pt").start_distance
+    demos = load_dataset(tiny_dataset)
+    (potential,) = [a for a in ARMS if a.form == "potential"]
+    assert potential.key in ARMS_AFTER_DOOR["Wipe"]  # the task that ends episodes at a failure
+    paper = replace(potential, form="paper")
+    assert model_key(potential) != model_key(paper)
+    as_potential, as_paper = arm_variant(model, start, demos, potential), arm_variant(model, start, demos, paper)
+    assert (as_potential.form, as_paper.form) == ("potential", "paper") and as_potential.lam == as_paper.lam
+    obs = demos.obs[:40]
+    distance = as_paper.distance(obs)
+    np.testing.assert_allclose(as_potential.distance(obs), distance)
+    # discounted over an episode, the paper's form charges every step, so the sooner an episode
+    # ends the less it is charged; the potential form's sum is lambda * (d(s_0) - gamma^T d(s_T)):
+    # only where an episode ends counts, not how soon
+    gamma, lam = as_potential.gamma, as_potential.lam
+    raw = np.zeros(len(obs) - 1)
+
+    def discounted(reward, end):
+        shaped = reward.shape(raw[:end], distance[:end], distance[1 : end + 1])
+        return float(np.sum(shaped * gamma ** np.arange(end)))
+
+    assert discounted(as_paper, 1) > discounted(as_paper, len(raw))
+    for end in (1, 10, len(raw)):
+        assert discounted(as_potential, end) == pytest.approx(lam * (distance[0] - gamma**end * distance[end]))
+
+
 def test_the_table_reports_each_budgets_end_beside_the_issues_marks():
     from bench.bench_robosuite import Scale, report_marks
 
