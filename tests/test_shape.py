@@ -286,6 +286,38 @@ def test_an_episode_succeeded_if_any_of_its_steps_did():
     assert [e["success"] for e in episodes] == [True] * 4 and all(e["length"] == 5 for e in episodes)
 
 
+@pytest.mark.parametrize(
+    ("spec", "form", "warns"),
+    [
+        ("gym:CartPole-v1", "paper", True),  # the pole falls: the env ends the episode, no success
+        ("gym:CartPole-v1", "potential", False),  # its sum over an episode does not pay for ending early
+        ("gym:CartPole-v1?max_steps=4", "paper", False),  # the time limit ends them first
+    ],
+)
+def test_the_wrapper_says_once_when_episodes_end_at_failures_under_the_papers_form(spec, form, warns):
+    import warnings
+
+    from tdrp_cli.encoder.model import Encoder, EncoderConfig
+    from tdrp_cli.reward.wrapper import FAILURE_WINDOW, FailureEndsWarning
+
+    torch.manual_seed(0)
+    model = RewardModel(Encoder(EncoderConfig(4, dim=3, hidden=(8,))), torch.zeros(1, 3), 0.1, form=form)
+    venv = DummyVecEnv([lambda: make_env(spec)] * 2)
+    venv.seed(0)
+    env = ShapedReward(venv, model)
+    env.reset()
+    episodes = 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        while episodes < 2 * FAILURE_WINDOW:
+            _, _, dones, _ = env.step(np.array([venv.action_space.sample() for _ in range(2)]))
+            episodes += int(dones.sum())
+    said = [w for w in caught if issubclass(w.category, FailureEndsWarning)]
+    assert len(said) == int(warns)
+    if warns:
+        assert "--form potential" in str(said[0].message) and f"of {FAILURE_WINDOW} episodes" in str(said[0].message)
+
+
 @pytest.mark.parametrize("activation", ["relu", "silu", "elu", "tanh", "identity"])
 def test_numpy_inference_equals_the_torch_encoder(activation):
     from tdrp_cli.encoder.model import Encoder, EncoderConfig

@@ -6,15 +6,29 @@ whether any of its steps succeeded, as `evaluate` counts it (an env that does no
 a success, robosuite's own, may leave the goal again before the horizon).
 The state an action led to is the real one at an episode's end (`terminal_observation`), not
 the next episode's first state.
+
+The paper's form, r - lambda * d(s'), charges every step, so in an env that ends an episode at a
+failure (robosuite's Wipe at a broken contact rule) ending it early pays: a policy can learn to end
+every episode at once. Where most of the first episodes end so, the wrapper says it once
+(`FailureEndsWarning`), naming the potential form, whose sum over an episode depends only on where
+it ends.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from tdrp_cli.errors import OptionError
+from tdrp_cli.errors import OptionError, TdrpWarning
 from tdrp_cli.reward.interface import Reward
+
+FAILURE_WINDOW = 50  # episodes judged for the warning: the first ones, before a policy has learned much
+
+
+class FailureEndsWarning(TdrpWarning):
+    """Most early episodes end at a failure while the paper's form charges every step."""
 
 
 class ShapedReward(VecEnvWrapper):
@@ -41,6 +55,7 @@ class ShapedReward(VecEnvWrapper):
         self._length = np.zeros(self.num_envs, dtype=np.int64)
         self._succeeded = np.zeros(self.num_envs, dtype=bool)
         self._last_obs: np.ndarray | None = None
+        self._ends: list[bool] = []  # of the first FAILURE_WINDOW episodes: whether each ended at a failure
 
     def reset(self) -> np.ndarray:
         obs = self.venv.reset()
@@ -73,6 +88,7 @@ class ShapedReward(VecEnvWrapper):
             info["shaped_reward"] = float(shaped[i])
             self._succeeded[i] |= bool(info.get("success", False))
             if dones[i]:
+                self._judge_end(failed=not self._succeeded[i] and not info.get("TimeLimit.truncated", False))
                 info["tdrp_episode"] = {
                     "raw_return": float(self._raw[i]),
                     "shaped_return": float(self._shaped[i]),
@@ -84,6 +100,24 @@ class ShapedReward(VecEnvWrapper):
                 self._succeeded[i] = False
         self._last_obs = obs
         return obs, (rewards if self.relabelled else shaped).astype(np.float32), dones, infos
+
+    def _judge_end(self, failed: bool) -> None:
+        """At the FAILURE_WINDOW-th episode, warn once if most of them ended at a failure (ended
+        by the env, not by the time limit, without a success) under the paper's form."""
+        if len(self._ends) >= FAILURE_WINDOW:
+            return
+        self._ends.append(failed)
+        model = self.model
+        if len(self._ends) < FAILURE_WINDOW or model is None or model.form != "paper":
+            return
+        if sum(self._ends) * 2 > FAILURE_WINDOW:
+            warnings.warn(
+                f"{sum(self._ends)} of {FAILURE_WINDOW} episodes ended at a failure (the env ended them "
+                "without a success); the paper's form r - lambda * d(s') charges every step, so ending an episode "
+                "early pays: make the reward model with `tdrp shape --form potential`",
+                FailureEndsWarning,
+                stacklevel=2,
+            )
 
     def set_model(self, model: Reward | None) -> None:
         """Swap the reward model (online TDRP refits it while PPO trains)."""
