@@ -121,7 +121,7 @@ ARMS_AFTER_DOOR = {
         "sac-model-object-grip-noisy-support-steep",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
-    "Wipe": (RECIPE, "sac-sparse", "sac-model-object-support-potential"),
+    "Wipe": (RECIPE, "sac-sparse", "sac-model-object-support-potential", "sac-model-object-support-absorbing"),
 }
 
 
@@ -143,8 +143,8 @@ class Arm:
     # lambda set so that lambda * d(s_0) is this (`shape --lambda`); None: the task's rule (Table 2
     # on the tasks of TABLE_2_HERE, else START_SHAPING)
     start_shaping: float | None = None
-    # the shaping formula (`shape --form`): `potential` where the env ends episodes at a failure,
-    # since the paper's r - lambda * d(s') charges every step, so ending an episode early pays
+    # the shaping formula (`shape --form`): `potential` or `absorbing` where the env ends episodes at
+    # a failure, since the paper's r - lambda * d(s') charges every step, so ending an episode early pays
     form: str = "paper"
 
 
@@ -225,6 +225,20 @@ ARMS = (
         seeds=1,
         support=True,
         form="potential",
+    ),
+    # that arm no longer ended its episodes early, and learned nothing more: potential shaping makes
+    # Q(s, a) - Phi(s), Phi independent of the action, so once SAC's critic has learned it the
+    # actor's gradient is the sparse reward's (README). The absorbing form keeps the paper's pull at
+    # every step and charges an episode ended at a failure lambda * d(s_T) / (1 - gamma), as if it
+    # stayed where it ended: ending is never cheaper than standing still
+    Arm(
+        "sac-model-object-support-absorbing",
+        "SAC, reward model (qrl on the object state, guarded by the demos), failures absorbing",
+        "sac",
+        "model-object",
+        seeds=1,
+        support=True,
+        form="absorbing",
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a

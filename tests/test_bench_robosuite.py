@@ -247,6 +247,47 @@ def test_the_potential_arm_shapes_by_the_same_distance_without_paying_for_an_ear
         assert discounted(as_potential, end) == pytest.approx(lam * (distance[0] - gamma**end * distance[end]))
 
 
+def test_the_absorbing_arm_charges_a_failure_as_standing_where_it_ended(shaping_models, tiny_dataset):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, arm_variant, model_key
+    from tdrp_cli.data.reader import load_dataset
+    from tdrp_cli.goals import GoalSet
+    from tdrp_cli.reward.model import RewardModel
+
+    model = RewardModel.load(shaping_models / "reward.pt")
+    start = GoalSet.load(shaping_models / "goals.pt").start_distance
+    demos = load_dataset(tiny_dataset)
+    (absorbing,) = [a for a in ARMS if a.form == "absorbing"]
+    assert absorbing.key in ARMS_AFTER_DOOR["Wipe"]
+    paper = replace(absorbing, form="paper")
+    assert model_key(absorbing) != model_key(paper)
+    as_absorbing, as_paper = arm_variant(model, start, demos, absorbing), arm_variant(model, start, demos, paper)
+    assert as_absorbing.form == "absorbing" and as_absorbing.lam == as_paper.lam
+    obs = demos.obs[:40]
+    distance = as_paper.distance(obs)
+    np.testing.assert_allclose(as_absorbing.distance(obs), distance)
+    gamma, lam = as_absorbing.gamma, as_absorbing.lam
+    raw = np.zeros(len(obs) - 1)
+
+    def discounted(reward, end, failed):
+        ends = np.zeros(end, bool)
+        ends[-1] = failed
+        shaped = reward.shape(raw[:end], distance[:end], distance[1 : end + 1], ends)
+        return float(np.sum(shaped * gamma ** np.arange(end)))
+
+    for end in (1, 10, len(raw)):
+        # ended at a failure: the paper's sum, then its end state's distance charged at every step for ever
+        standing = lam * distance[end] * gamma**end / (1 - gamma)
+        assert discounted(as_absorbing, end, True) == pytest.approx(discounted(as_paper, end, True) - standing)
+        # ended at a success (or by the time limit): the paper's form, unchanged
+        assert discounted(as_absorbing, end, False) == pytest.approx(discounted(as_paper, end, False))
+    # so an early failure is never cheaper than standing at its end state to the horizon and beyond
+    assert discounted(as_absorbing, 1, True) < discounted(as_paper, 1, True)
+
+
 def test_the_table_reports_each_budgets_end_beside_the_issues_marks():
     from bench.bench_robosuite import Scale, report_marks
 

@@ -58,7 +58,8 @@ def _filled_buffer(rng, size=64, obs_dim=10):
     buffer = ShapedReplayBuffer(size, space, spaces.Box(-1, 1, (2,), np.float32), device="cpu")
     for _ in range(size - 7):
         obs, nxt = rng.standard_normal((2, 1, obs_dim)).astype(np.float32)
-        buffer.add(obs, nxt, rng.uniform(-1, 1, (1, 2)), rng.random(1) < 0.1, rng.random(1) < 0.05, [{}])
+        success = {"success": bool(rng.random() < 0.05)}
+        buffer.add(obs, nxt, rng.uniform(-1, 1, (1, 2)), rng.random(1) < 0.1, rng.random(1) < 0.05, [success])
     return buffer
 
 
@@ -80,6 +81,56 @@ def test_sampled_batches_are_shaped_by_the_current_model(reward):
     assert np.allclose(again, raw.rewards.numpy()[:, 0] - model.lam * model.distance(raw.next_observations.numpy()))
 
 
+def test_a_sampled_failure_is_charged_under_the_absorbing_form(reward):
+    """The buffer keeps each transition's success, so a sampled end by the env without one pays
+    lambda * d(s') / (1 - gamma), and an end at a success or by the time limit the paper's term."""
+    from dataclasses import replace
+
+    model = replace(RewardModel.load(reward), form="absorbing")
+    space = spaces.Box(-10, 10, (10,), np.float32)
+    buffer = ShapedReplayBuffer(8, space, spaces.Box(-1, 1, (2,), np.float32), device="cpu")
+    rng = np.random.default_rng(3)
+    ends = [  # done, info
+        (False, {}),
+        (True, {"success": False}),  # a failure
+        (True, {"success": True}),  # a success
+        (True, {"success": False, "TimeLimit.truncated": True}),  # the time limit
+    ]
+    for done, info in ends:
+        obs, nxt = rng.standard_normal((2, 1, 10)).astype(np.float32)
+        buffer.add(obs, nxt, np.zeros((1, 2)), np.zeros(1), np.array([done]), [info])
+    assert buffer.successes[:4, 0].tolist() == [0, 0, 1, 0]
+    buffer.reward_source = lambda: model
+    rows = np.arange(4)
+    sampled = buffer._get_samples(rows)
+    d = model.distance(buffer.next_observations[rows, 0])
+    expected = -model.lam * d
+    expected[1] /= 1 - model.gamma
+    assert np.allclose(sampled.rewards.numpy()[:, 0], expected, rtol=1e-5)
+    assert sampled.dones.numpy()[:, 0].tolist() == [0, 1, 1, 0]
+
+
+def test_a_version_1_buffer_file_reads_as_no_failures(tmp_path):
+    """Buffers saved before successes were kept: every termination read as a success (the paper's
+    and the potential form never charged one)."""
+    from tdrp_cli.rl.replay import BUFFER_FORMAT
+
+    buffer = _filled_buffer(np.random.default_rng(4))
+    arrays = {n: getattr(buffer, n)[: buffer.pos] for n in ("observations", "next_observations", "actions")}
+    arrays |= {n: getattr(buffer, n)[: buffer.pos] for n in ("rewards", "dones", "timeouts")}
+    header = np.array([1, buffer.buffer_size, buffer.pos, 0, 1], np.int64)
+    path = tmp_path / "old.replay.npz"
+    np.savez(path, format=np.array(BUFFER_FORMAT), header=header, **arrays)
+    other = _filled_buffer(np.random.default_rng(5))
+    assert load_buffer(other, path) == buffer.pos
+    rows = slice(0, buffer.pos)
+    assert np.array_equal(other.successes[rows], buffer.dones[rows] * (1 - buffer.timeouts[rows]))
+    header[0] = 7
+    np.savez(path, format=np.array(BUFFER_FORMAT), header=header, **arrays)
+    with pytest.raises(ModelFileError, match="replay buffer version 7, this tdrp reads 1, 2"):
+        load_buffer(other, path)
+
+
 def test_buffer_file_round_trip_and_damage(tmp_path):
     rng = np.random.default_rng(2)
     buffer = _filled_buffer(rng)
@@ -88,7 +139,7 @@ def test_buffer_file_round_trip_and_damage(tmp_path):
     other = _filled_buffer(np.random.default_rng(9))
     other.pos, other.full = 0, False
     assert load_buffer(other, path) == buffer.pos
-    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts", "successes"):
         assert np.array_equal(getattr(other, name)[: buffer.pos], getattr(buffer, name)[: buffer.pos]), name
     assert (other.pos, other.full) == (buffer.pos, buffer.full)
     path.write_bytes(path.read_bytes()[:100])

@@ -291,6 +291,7 @@ def test_an_episode_succeeded_if_any_of_its_steps_did():
     [
         ("gym:CartPole-v1", "paper", True),  # the pole falls: the env ends the episode, no success
         ("gym:CartPole-v1", "potential", False),  # its sum over an episode does not pay for ending early
+        ("gym:CartPole-v1", "absorbing", False),  # nor does its charge at a failure
         ("gym:CartPole-v1?max_steps=4", "paper", False),  # the time limit ends them first
     ],
 )
@@ -315,7 +316,56 @@ def test_the_wrapper_says_once_when_episodes_end_at_failures_under_the_papers_fo
     said = [w for w in caught if issubclass(w.category, FailureEndsWarning)]
     assert len(said) == int(warns)
     if warns:
-        assert "--form potential" in str(said[0].message) and f"of {FAILURE_WINDOW} episodes" in str(said[0].message)
+        message = str(said[0].message)
+        assert "--form absorbing" in message and "--form potential" in message
+        assert f"of {FAILURE_WINDOW} episodes" in message
+
+
+@pytest.mark.parametrize(
+    ("spec", "charged"),
+    [
+        ("gym:CartPole-v1", True),  # the pole falls: the env ends the episode without a success
+        ("gym:CartPole-v1?max_steps=4", False),  # the time limit ends it: the learner bootstraps, nothing to charge
+    ],
+)
+def test_the_absorbing_form_charges_the_step_that_ends_an_episode_at_a_failure(spec, charged):
+    from tdrp_cli.encoder.model import Encoder, EncoderConfig
+
+    torch.manual_seed(0)
+    model = RewardModel(Encoder(EncoderConfig(4, dim=3, hidden=(8,))), torch.ones(1, 3), 0.1, form="absorbing")
+    venv = DummyVecEnv([lambda: make_env(spec)])
+    venv.seed(0)
+    env = ShapedReward(venv, model)
+    env.reset()
+    for _ in range(200):
+        obs, shaped, dones, infos = env.step(np.array([venv.action_space.sample()]))
+        reached = infos[0]["terminal_observation"][None] if dones[0] else obs
+        per_step = infos[0]["raw_reward"] - model.lam * model.distance(reached)[0]
+        if not dones[0]:
+            assert shaped[0] == pytest.approx(per_step, rel=1e-5)
+            continue
+        end = infos[0]["raw_reward"] - model.lam * model.distance(reached)[0] / (1 - model.gamma)
+        assert shaped[0] == pytest.approx(end if charged else per_step, rel=1e-5)
+        assert infos[0]["shaped_reward"] == pytest.approx(shaped[0], rel=1e-5)
+        break
+    assert dones[0]
+
+
+def test_the_absorbing_form_leaves_episodes_ended_at_a_success_as_the_papers(shaping_models, tiny_dataset, tmp_path):
+    """The maze ends an episode at the goal: `--explain` gives the paper's shaped returns, and the
+    form refuses the undiscounted gamma its charge would be infinite at."""
+    args = ["shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "--lambda", "0.3"]
+    for form in ("paper", "absorbing"):
+        assert run_tdrp(*args, "-o", tmp_path / f"{form}.pt", "--form", form).code == 0
+    rows = {
+        form: run_tdrp("shape", "--explain", tmp_path / f"{form}.pt", tiny_dataset, "--json").json()["episodes"]
+        for form in ("paper", "absorbing")
+    }
+    assert any(row["success"] for row in rows["paper"])
+    assert [r["shaped_return"] for r in rows["absorbing"]] == pytest.approx([r["shaped_return"] for r in rows["paper"]])
+    result = run_tdrp(*args, "-o", tmp_path / "one.pt", "--form", "absorbing", "--gamma", "1")
+    assert result.code == 2 and "--gamma must be < 1" in result.error_line()
+    assert not (tmp_path / "one.pt").exists()
 
 
 @pytest.mark.parametrize("activation", ["relu", "silu", "elu", "tanh", "identity"])

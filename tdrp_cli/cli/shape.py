@@ -25,9 +25,15 @@ def shape_command(
         ),
     ] = None,
     form: Annotated[
-        str, typer.Option(help="paper: r - lambda*d(s'); potential: r + gamma*Phi(s') - Phi(s).")
+        str,
+        typer.Option(
+            help="paper: r - lambda*d(s'); potential: r + gamma*Phi(s') - Phi(s); absorbing: the paper's, with "
+            "an episode the env ends at a failure charged lambda*d(s')/(1-gamma) at its end."
+        ),
     ] = "paper",
-    gamma: Annotated[float, typer.Option(help="Discount of the potential form (match PPO's).")] = 0.99,
+    gamma: Annotated[
+        float, typer.Option(help="Discount of the potential and absorbing forms (the learner's).")
+    ] = 0.99,
     support: Annotated[
         list[Path] | None,
         typer.Option(

@@ -28,8 +28,14 @@ class TrueDistance:
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return self._lookup(np.asarray(obs)[:, :2])  # achieved_goal = x, y
 
-    def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after)
+    def shape(
+        self,
+        rewards: np.ndarray,
+        distance_before: np.ndarray,
+        distance_after: np.ndarray,
+        failed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {"kind": "true shortest-path distance", "lambda": self.lam, "form": self.form, "env_spec": self.env_spec}

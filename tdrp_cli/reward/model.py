@@ -1,6 +1,8 @@
 """The reward model: r' = R(s,a) - lambda * min_k ||phi(s') - c_k|| (`paper`), or potential-based
 shaping r' = R(s,a) + gamma * Phi(s') - Phi(s), Phi(s) = -lambda * min_k ||phi(s) - c_k||
-(`potential`, Ng et al. 1999). s' is the state the action led to. With a support (the logged
+(`potential`, Ng et al. 1999), or the paper's with an episode the env ends at a failure charged
+lambda * d(s') / (1 - gamma) at its end (`absorbing`; reward/interface.py). s' is the state the
+action led to. With a support (the logged
 states, reward/support.py), d is guarded: well off the data no state rates better than the
 nearest logged one.
 
@@ -63,6 +65,7 @@ class RewardModel:
             (self.mode in MODES, f"mode {self.mode!r}: expected one of {', '.join(MODES)}"),
             (_finite_number(self.lam) and self.lam >= 0, f"lambda {self.lam!r}: must be a finite number >= 0"),
             (_finite_number(self.gamma) and 0 < self.gamma <= 1, f"gamma {self.gamma!r}: must be in (0, 1]"),
+            (self.form != "absorbing" or self.gamma < 1, "the absorbing form needs gamma < 1"),
             (
                 _finite_matrix(centres, config.out_dim),
                 f"centres must be a finite k x {config.out_dim} tensor (the encoder's output width), k >= 1",
@@ -115,9 +118,16 @@ class RewardModel:
         centres = torch.from_numpy(goals.centres)
         return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step, support)
 
-    def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
-        """Shaped rewards from the raw ones and the distances of s (before) and s' (after)."""
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after)
+    def shape(
+        self,
+        rewards: np.ndarray,
+        distance_before: np.ndarray,
+        distance_after: np.ndarray,
+        failed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Shaped rewards from the raw ones, the distances of s (before) and s' (after), and which
+        transitions end their episode at a failure (`failure_ends`; None: none)."""
+        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {
@@ -130,10 +140,11 @@ class RewardModel:
             **({"support": self.support.describe()} if self.support else {}),
         }
 
-    def shaped_return(self, states: np.ndarray, rewards: np.ndarray) -> float:
-        """Sum of shaped rewards along s_0..s_T with raw rewards r_0..r_{T-1}."""
+    def shaped_return(self, states: np.ndarray, rewards: np.ndarray, failed: np.ndarray | None = None) -> float:
+        """Sum of shaped rewards along s_0..s_T with raw rewards r_0..r_{T-1} (`failed`: which of
+        those transitions ended the episode at a failure)."""
         distance = self.distance(states)
-        return float(self.shape(rewards.astype(np.float64), distance[:-1], distance[1:]).sum())
+        return float(self.shape(rewards.astype(np.float64), distance[:-1], distance[1:], failed).sum())
 
     def save(self, path: Path, extra: dict[str, Any] | None = None) -> None:
         atomic_torch_save(

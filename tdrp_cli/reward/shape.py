@@ -13,6 +13,7 @@ from tdrp_cli.data.reader import Dataset, env_name, load_dataset
 from tdrp_cli.encoder.io import encoder_fingerprint, load_encoder
 from tdrp_cli.errors import ModelFileError, OptionError
 from tdrp_cli.goals import GoalSet
+from tdrp_cli.reward.interface import failure_ends
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.support import Support, on_data_slope, support_states, tube_radius
 
@@ -123,8 +124,9 @@ def explain(model: RewardModel, data: Dataset, episodes: int = 5) -> list[Explai
     check_width(data, model)
     out = []
     for e in range(min(episodes, data.num_episodes)):
-        states = data.episode_states(e)
-        rewards = data.rewards[data.episode_slice(e)]
+        states, rows = data.episode_states(e), data.episode_slice(e)
+        rewards = data.rewards[rows]
+        failed = failure_ends(data.terminated[rows], data.truncated[rows], data.success[rows])
         distance = model.distance(states)
         out.append(
             ExplainedEpisode(
@@ -132,7 +134,7 @@ def explain(model: RewardModel, data: Dataset, episodes: int = 5) -> list[Explai
                 len(rewards),
                 bool(data.episode_success[e]),
                 float(np.sum(rewards, dtype=np.float64)),
-                model.shaped_return(states, rewards),
+                model.shaped_return(states, rewards, failed),
                 float(distance[0]),
                 float(distance[-1]),
             )

@@ -10,8 +10,9 @@ the next episode's first state.
 The paper's form, r - lambda * d(s'), charges every step, so in an env that ends an episode at a
 failure (robosuite's Wipe at a broken contact rule) ending it early pays: a policy can learn to end
 every episode at once. Where most of the first episodes end so, the wrapper says it once
-(`FailureEndsWarning`), naming the potential form, whose sum over an episode depends only on where
-it ends.
+(`FailureEndsWarning`), naming the two forms made for it: `absorbing` (the paper's, with a failure's
+end state charged for ever) and `potential` (whose sum over an episode depends only on where it
+ends). A failure is `failure_ends`: the env ended the episode, not the time limit, without a success.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from tdrp_cli.errors import OptionError, TdrpWarning
-from tdrp_cli.reward.interface import Reward
+from tdrp_cli.reward.interface import Reward, failure_ends
 
 FAILURE_WINDOW = 50  # episodes judged for the warning: the first ones, before a policy has learned much
 
@@ -70,6 +71,11 @@ class ShapedReward(VecEnvWrapper):
         rewards = rewards.astype(np.float64)
         shaped = rewards.copy()
         if self.model is not None:
+            failed = failure_ends(
+                dones,
+                [info.get("TimeLimit.truncated", False) for info in infos],
+                [info.get("success", False) for info in infos],
+            )
             reached = obs.copy()
             for i in np.flatnonzero(dones):
                 reached[i] = infos[i]["terminal_observation"]
@@ -77,7 +83,7 @@ class ShapedReward(VecEnvWrapper):
             restart = np.flatnonzero(dones)
             distance = self.model.distance(np.concatenate([reached, obs[restart]]))
             after = distance[: self.num_envs]
-            shaped = self.model.shape(rewards, self._distance, after)
+            shaped = self.model.shape(rewards, self._distance, after, failed)
             self._distance = after
             self._distance[restart] = distance[self.num_envs :]
         self._raw += rewards
@@ -114,7 +120,7 @@ class ShapedReward(VecEnvWrapper):
             warnings.warn(
                 f"{sum(self._ends)} of {FAILURE_WINDOW} episodes ended at a failure (the env ended them "
                 "without a success); the paper's form r - lambda * d(s') charges every step, so ending an episode "
-                "early pays: make the reward model with `tdrp shape --form potential`",
+                "early pays: make the reward model with `tdrp shape --form absorbing` (or `--form potential`)",
                 FailureEndsWarning,
                 stacklevel=2,
             )

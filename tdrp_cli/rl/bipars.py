@@ -125,8 +125,14 @@ class GoalStateDistance:
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return goal_distance(np.asarray(obs, np.float32), self.goal_states).astype(np.float64)
 
-    def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after)
+    def shape(
+        self,
+        rewards: np.ndarray,
+        distance_before: np.ndarray,
+        distance_after: np.ndarray,
+        failed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {
@@ -152,12 +158,20 @@ class WeightedShaping:
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return self.base.distance(obs)
 
-    def shaping(self, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
+    def shaping(
+        self, distance_before: np.ndarray, distance_after: np.ndarray, failed: np.ndarray | None = None
+    ) -> np.ndarray:
         """f of each transition, unweighted."""
-        return self.base.shape(np.zeros(len(distance_after)), distance_before, distance_after)
+        return self.base.shape(np.zeros(len(distance_after)), distance_before, distance_after, failed)
 
-    def shape(self, rewards: np.ndarray, distance_before: np.ndarray, distance_after: np.ndarray) -> np.ndarray:
-        return rewards + self.weights * self.shaping(distance_before, distance_after)
+    def shape(
+        self,
+        rewards: np.ndarray,
+        distance_before: np.ndarray,
+        distance_after: np.ndarray,
+        failed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        return rewards + self.weights * self.shaping(distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {"kind": "bipars", "f": self.f, "shaping": self.base.describe()}

@@ -1,8 +1,9 @@
 """SAC's replay buffer with the reward model applied when a batch is sampled, not when stored.
 
-The buffer keeps the raw reward of every transition and its real next state (the final state at
-an episode's end); each sampled batch is shaped by the current reward model in one batched numpy
-pass. So an online update of the encoder (Algorithm 1) reshapes every stored transition, not only
+The buffer keeps the raw reward of every transition, its real next state (the final state at
+an episode's end) and whether it succeeded (so the absorbing form can tell an episode ended at a
+failure from one ended at the goal); each sampled batch is shaped by the current reward model in
+one batched numpy pass. So an online update of the encoder (Algorithm 1) reshapes every stored transition, not only
 the ones collected after it, and a run can swap reward models without refilling its buffer.
 
 Saved as plain arrays (`.npz`, read with allow_pickle=False), never SB3's pickled buffer file.
@@ -20,11 +21,14 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from tdrp_cli.artifacts import atomic_output
 from tdrp_cli.errors import ModelFileError
-from tdrp_cli.reward.interface import Reward
+from tdrp_cli.reward.interface import Reward, failure_ends
 
 BUFFER_FORMAT = "tdrp.replay"
-BUFFER_VERSION = 1
-_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+BUFFER_VERSION = 2
+_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts", "successes")
+# version 1 had no successes: read as every termination a success (no failure charged), which is
+# how every form shaped its transitions before the absorbing one
+_ARRAYS_OF_VERSION = {1: _ARRAYS[:-1], 2: _ARRAYS}
 
 
 class ShapedReplayBuffer(ReplayBuffer):
@@ -32,21 +36,31 @@ class ShapedReplayBuffer(ReplayBuffer):
 
     reward_source: Callable[[], Reward | None] = staticmethod(lambda: None)
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.successes = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        self.successes[self.pos] = [info.get("success", False) for info in infos]
+        super().add(obs, next_obs, action, reward, done, infos)
+
     def _get_samples(self, batch_inds: np.ndarray, env=None) -> ReplayBufferSamples:
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
         obs = self.observations[batch_inds, env_indices, :]
         next_obs = self.next_observations[batch_inds, env_indices, :]
         rewards = self.rewards[batch_inds, env_indices]
+        dones, timeouts = self.dones[batch_inds, env_indices], self.timeouts[batch_inds, env_indices]
         reward = self.reward_source()
         if reward is not None:
             distance = reward.distance(np.concatenate([obs, next_obs]))
-            rewards = reward.shape(rewards.astype(np.float64), distance[: len(obs)], distance[len(obs) :])
+            failed = failure_ends(dones, timeouts, self.successes[batch_inds, env_indices])
+            rewards = reward.shape(rewards.astype(np.float64), distance[: len(obs)], distance[len(obs) :], failed)
         data = (
             self._normalize_obs(obs, env),
             self.actions[batch_inds, env_indices, :],
             self._normalize_obs(next_obs, env),
             # dones that are time-outs are not terminal (SB3 keeps them apart)
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
+            (dones * (1 - timeouts)).reshape(-1, 1),
             self._normalize_reward(np.asarray(rewards, np.float32).reshape(-1, 1), env),
         )
         return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
@@ -56,7 +70,7 @@ class ShapedReplayBuffer(ReplayBuffer):
         return self.buffer_size if self.full else self.pos
 
 
-def save_buffer(buffer: ReplayBuffer, path: Path) -> None:
+def save_buffer(buffer: ShapedReplayBuffer, path: Path) -> None:
     """The filled rows of `buffer` as plain arrays, written atomically."""
     rows = buffer.buffer_size if buffer.full else buffer.pos
     arrays = {name: getattr(buffer, name)[:rows] for name in _ARRAYS}
@@ -65,22 +79,27 @@ def save_buffer(buffer: ReplayBuffer, path: Path) -> None:
         np.savez(stream, format=np.array(BUFFER_FORMAT), header=header, **arrays)
 
 
-def load_buffer(buffer: ReplayBuffer, path: Path) -> int:
-    """Fill `buffer` from `save_buffer`'s file; returns the transitions restored."""
+def load_buffer(buffer: ShapedReplayBuffer, path: Path) -> int:
+    """Fill `buffer` from `save_buffer`'s file (this version or an earlier one); returns the
+    transitions restored."""
     try:
         with np.load(path, allow_pickle=False) as stored:
             if str(stored["format"]) != BUFFER_FORMAT:
                 raise ModelFileError(f"{path}: not a tdrp replay buffer")
             version, size, pos, full, n_envs = (int(v) for v in stored["header"])
-            if version != BUFFER_VERSION:
-                raise ModelFileError(f"{path}: replay buffer version {version}, this tdrp reads {BUFFER_VERSION}")
+            if version not in _ARRAYS_OF_VERSION:
+                readable = ", ".join(map(str, _ARRAYS_OF_VERSION))
+                raise ModelFileError(f"{path}: replay buffer version {version}, this tdrp reads {readable}")
             if (size, n_envs) != (buffer.buffer_size, buffer.n_envs):
                 raise ModelFileError(
                     f"{path}: a buffer of {size} x {n_envs} envs, the run's is {buffer.buffer_size} x {buffer.n_envs}"
                 )
-            for name in _ARRAYS:
+            for name in _ARRAYS_OF_VERSION[version]:
                 values = stored[name]
                 getattr(buffer, name)[: len(values)] = values
+            if "successes" not in _ARRAYS_OF_VERSION[version]:
+                rows = len(stored["dones"])
+                buffer.successes[:rows] = buffer.dones[:rows] * (1 - buffer.timeouts[:rows])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ModelFileError(f"{path}: unreadable replay buffer ({str(exc).splitlines()[0][:120]})") from None
     buffer.pos, buffer.full = pos, bool(full)
