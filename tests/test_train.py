@@ -77,15 +77,16 @@ def test_train_keeps_the_policy_of_the_best_success_rate(tmp_path):
     assert run_tdrp("evaluate", env, files.best_policy, "--episodes", "2").code == 0
 
 
-def test_train_refuses_potential_shaping_made_for_another_discount(shaping_models, tmp_path):
-    """Potential-based shaping keeps the optimal policy only with the learner's own gamma."""
-    potential = tmp_path / "potential.pt"
-    made = run_tdrp(
-        "shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "--form", "potential", "-o", potential
-    )
+@pytest.mark.parametrize("form", ["potential", "absorbing"])
+def test_train_refuses_shaping_made_for_another_discount(shaping_models, tmp_path, form):
+    """Potential-based shaping keeps the optimal policy only with the learner's own gamma; the
+    absorbing form's charge at a failure is the learner's discounted sum."""
+    made_for = tmp_path / f"{form}.pt"
+    made = run_tdrp("shape", shaping_models / "enc.pt", shaping_models / "goals.pt", "--form", form, "-o", made_for)
     assert made.code == 0, made.stderr
-    result = run_tdrp("train", ENV, "-o", tmp_path / "run", "--reward-model", potential, "--gamma", "0.95")
-    assert result.code == 2 and "gamma 0.99" in result.error_line() and "0.95" in result.error_line()
+    result = run_tdrp("train", ENV, "-o", tmp_path / "run", "--reward-model", made_for, "--gamma", "0.95")
+    line = result.error_line()
+    assert result.code == 2 and f"{form} shaping made for gamma 0.99" in line and "0.95" in line
     assert not (tmp_path / "run").exists()
 
 
