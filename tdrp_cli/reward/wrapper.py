@@ -56,7 +56,8 @@ class ShapedReward(VecEnvWrapper):
         self._length = np.zeros(self.num_envs, dtype=np.int64)
         self._succeeded = np.zeros(self.num_envs, dtype=bool)
         self._last_obs: np.ndarray | None = None
-        self._ends: list[bool] = []  # of the first FAILURE_WINDOW episodes: whether each ended at a failure
+        self._judged = 0  # episodes of the first FAILURE_WINDOW seen so far
+        self._failures = 0  # of them, those that ended at a failure
 
     def reset(self) -> np.ndarray:
         obs = self.venv.reset()
@@ -110,15 +111,16 @@ class ShapedReward(VecEnvWrapper):
     def _judge_end(self, failed: bool) -> None:
         """At the FAILURE_WINDOW-th episode, warn once if most of them ended at a failure (ended
         by the env, not by the time limit, without a success) under the paper's form."""
-        if len(self._ends) >= FAILURE_WINDOW:
+        if self._judged >= FAILURE_WINDOW:
             return
-        self._ends.append(failed)
+        self._judged += 1
+        self._failures += int(failed)
         model = self.model
-        if len(self._ends) < FAILURE_WINDOW or model is None or model.form != "paper":
+        if self._judged < FAILURE_WINDOW or model is None or model.form != "paper":
             return
-        if sum(self._ends) * 2 > FAILURE_WINDOW:
+        if self._failures * 2 > FAILURE_WINDOW:
             warnings.warn(
-                f"{sum(self._ends)} of {FAILURE_WINDOW} episodes ended at a failure (the env ended them "
+                f"{self._failures} of {FAILURE_WINDOW} episodes ended at a failure (the env ended them "
                 "without a success); the paper's form r - lambda * d(s') charges every step, so ending an episode "
                 "early pays: make the reward model with `tdrp shape --form absorbing` (or `--form potential`)",
                 FailureEndsWarning,
