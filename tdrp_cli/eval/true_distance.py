@@ -7,11 +7,11 @@ import numpy as np
 
 from tdrp_cli.envs.maze import MazeLayout
 from tdrp_cli.eval.maze_truth import FreeSpaceGrid
-from tdrp_cli.reward.interface import shaped_rewards
+from tdrp_cli.reward.interface import FormulaShaping
 from tdrp_cli.reward.presets import start_scaled_lambda
 
 
-class TrueDistance:
+class TrueDistance(FormulaShaping):
     """A `Reward` whose distance is the geodesic to the goal at the observation's x-y (its first
     two dims, `achieved_goal`), read off a fine grid; lambda as the maze preset sets it."""
 
@@ -28,14 +28,6 @@ class TrueDistance:
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return self._lookup(np.asarray(obs)[:, :2])  # achieved_goal = x, y
 
-    def shape(
-        self,
-        rewards: np.ndarray,
-        distance_before: np.ndarray,
-        distance_after: np.ndarray,
-        failed: np.ndarray | None = None,
-    ) -> np.ndarray:
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {"kind": "true shortest-path distance", "lambda": self.lam, "form": self.form, "env_spec": self.env_spec}

@@ -61,6 +61,26 @@ def shaped_rewards(
     return shaped
 
 
+class FormulaShaping:
+    """`shape` for a reward whose formula is `shaped_rewards` in its own form, lambda and gamma
+    (the reward model, the true distance, BiPaRS's raw distance): written once for all of them."""
+
+    form: str
+    lam: float
+    gamma: float
+
+    def shape(
+        self,
+        rewards: np.ndarray,
+        distance_before: np.ndarray,
+        distance_after: np.ndarray,
+        failed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Shaped rewards from the raw ones, the distances of s (before) and s' (after), and which
+        transitions end their episode at a failure (`failure_ends`; None: none)."""
+        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
+
+
 def check_fits(reward, obs_dim: int, env_spec: str, where: object) -> None:
     """The reward takes the env's observations: the same width (`where` names the reward's file)."""
     if reward.obs_dim != obs_dim:

@@ -27,7 +27,7 @@ from tdrp_cli.encoder.model import Encoder
 from tdrp_cli.errors import OptionError
 from tdrp_cli.goals import MODES, GoalSet
 from tdrp_cli.reward.inference import FrozenDistance
-from tdrp_cli.reward.interface import FORMS, check_shaping_options, shaped_rewards
+from tdrp_cli.reward.interface import FORMS, FormulaShaping, check_shaping_options
 from tdrp_cli.reward.presets import default_preset, preset_lambda
 from tdrp_cli.reward.support import Support, SupportGuard
 
@@ -37,7 +37,7 @@ KIND = "reward model"
 
 
 @dataclass
-class RewardModel:
+class RewardModel(FormulaShaping):
     encoder: Encoder
     centres: torch.Tensor  # (k, d)
     lam: float
@@ -118,16 +118,6 @@ class RewardModel:
         centres = torch.from_numpy(goals.centres)
         return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step, support)
 
-    def shape(
-        self,
-        rewards: np.ndarray,
-        distance_before: np.ndarray,
-        distance_after: np.ndarray,
-        failed: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Shaped rewards from the raw ones, the distances of s (before) and s' (after), and which
-        transitions end their episode at a failure (`failure_ends`; None: none)."""
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {

@@ -80,7 +80,7 @@ from tdrp_cli.policies import (
     read_bipars_state,
     weighted_space,
 )
-from tdrp_cli.reward.interface import Reward, shaped_rewards
+from tdrp_cli.reward.interface import FormulaShaping, Reward
 from tdrp_cli.reward.presets import start_scaled_lambda
 from tdrp_cli.reward.wrapper import ShapedReward
 from tdrp_cli.rl.run_dir import RunDir
@@ -109,7 +109,7 @@ class BiparsOptions:
         return asdict(self)
 
 
-class GoalStateDistance:
+class GoalStateDistance(FormulaShaping):
     """The `Reward` behind `--bipars-f euclid`: min_g ||s - g|| over raw goal states (the naive
     shaping: every dimension counts, walls do not), with lambda * d(s_0) = 0.5 as the maze preset."""
 
@@ -125,14 +125,6 @@ class GoalStateDistance:
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return goal_distance(np.asarray(obs, np.float32), self.goal_states).astype(np.float64)
 
-    def shape(
-        self,
-        rewards: np.ndarray,
-        distance_before: np.ndarray,
-        distance_after: np.ndarray,
-        failed: np.ndarray | None = None,
-    ) -> np.ndarray:
-        return shaped_rewards(self.form, self.lam, self.gamma, rewards, distance_before, distance_after, failed)
 
     def describe(self) -> dict:
         return {
