@@ -64,7 +64,7 @@ from bench.lib.cache import cache_root, collected, fitted, kept_beside, run_entr
 from bench.lib.curves import at, final_weights, on_grid, seeds_cell, weights_cell  # noqa: E402
 from bench.lib.markdown import head as table_head  # noqa: E402
 from bench.lib.markdown import row as table_row  # noqa: E402
-from bench.lib.stalls import Stall, demos_stall, stall_figure, stall_of  # noqa: E402
+from bench.lib.stalls import Stall, TaskProgress, demos_stall, stall_figure, stall_of  # noqa: E402
 from tdrp_cli.artifacts import write_text_atomically  # noqa: E402
 from tdrp_cli.data.reader import Dataset, load_dataset  # noqa: E402
 from tdrp_cli.encoder.fit import FitConfig, named_columns  # noqa: E402
@@ -825,6 +825,9 @@ def figure(task: str, curves: list, scale: Scale, path: Path) -> None:
 
 
 STALL_EPISODES = 3  # deterministic episodes of each reward-model arm's policy in the stall figure
+# what a task's stall lines read of its progress: Wipe's `proportion_wiped`, the first of its
+# condensed object observables (its success: every marker wiped)
+TASK_PROGRESS = {"Wipe": TaskProgress("object-state[0]", "of the markers wiped")}
 
 
 def stall_policy(run: RunDir) -> tuple[Path, str, int] | None:
@@ -864,7 +867,8 @@ def stalls(root: Path, task: str, arms: list[Arm], scale: Scale, models: dict, r
             model = RewardModel.load(run.online_reward)
         episodes = collected(root, f"{task}-stall-{arm.key}", env_of(task, scale), str(policy[0]), STALL_EPISODES)
         demos = load_dataset(recipe_demos(root, task, scale, ENCODER_OF[arm.reward]))
-        stall = stall_of(f"{arm.label}, seed {seed}, {policy[1]}", model, demos, load_dataset(episodes))
+        label = f"{arm.label}, seed {seed}, {policy[1]}"
+        stall = stall_of(label, model, demos, load_dataset(episodes), TASK_PROGRESS.get(task))
         record[arm.key] = {"steps": policy[2], **stall.to_record()}
         found.append(stall)
         if fresh_model is None:
@@ -886,7 +890,7 @@ def stall_record_path(results: Path) -> Path:
     return kept_beside(results, "robosuite-stalls.json")
 
 
-def stall_lines(found: list[Stall]) -> list[str]:
+def stall_lines(found: list[Stall], task: str) -> list[str]:
     """One line per policy: where its episodes end in its model's distance and how far off the demos."""
     lines = [
         f"Where the policies stall ({STALL_EPISODES} deterministic episodes each; a failure's distances are "
@@ -895,13 +899,32 @@ def stall_lines(found: list[Stall]) -> list[str]:
         "the demos' own: a demo's second half against the other demos, under the same encoder)."
     ]
     for stall in found[1:]:
-        lines.append(f"- {stall.label}: {stall_summary(stall)}.")
+        lines.append(f"- {stall.label}: {stall_summary(stall, TASK_PROGRESS.get(task))}.")
     return lines
 
 
-def stall_summary(stall: Stall) -> str:
-    """How many succeed, where the failures stall (distance and off the demos), and how low the
-    distance is at the successes: a success ends its episode, so its last half is not a stall."""
+def _ends_and_progress(stall: Stall, progress: TaskProgress | None) -> str:
+    """How the episodes that did not succeed ended (with their median length), and the task's
+    progress at their ends, where the record has them."""
+    text, ended = "", []
+    if stall.ends is not None:
+        lengths = stall.lengths()
+        for end, how in (("failure", "at a failure"), ("time limit", "by the time limit")):
+            chosen = [n for n, e in zip(lengths, stall.ends, strict=True) if e == end]
+            if chosen:
+                ended.append(
+                    f"{len(chosen)} {'ended ' if not ended else ''}{how} (median {np.median(chosen):.0f} steps)"
+                )
+        text = f"; {', '.join(ended)}" if ended else ""
+    if stall.progress is not None and progress is not None:
+        text += f"; {np.median(stall.progress):.0%} {progress.what} (median at the episodes' ends)"
+    return text
+
+
+def stall_summary(stall: Stall, progress: TaskProgress | None = None) -> str:
+    """How many succeed, where the failures stall (distance and off the demos), how low the
+    distance is at the successes (a success ends its episode, so its last half is not a stall), how
+    the others ended and the task's progress at the ends, where the stall has them."""
     text = f"{sum(stall.success)} of {len(stall.success)} succeed"
     failed = stall.end_fraction(succeeded=False)
     if failed is not None:
@@ -918,7 +941,7 @@ def stall_summary(stall: Stall) -> str:
                 f", the episodes' last halves {stall.end_off_demos(succeeded=True):.2f} from the nearest demo "
                 f"state{_beside_demos(stall)}"
             )
-    return text
+    return text + _ends_and_progress(stall, progress)
 
 
 def _beside_demos(stall: Stall) -> str:
@@ -974,7 +997,7 @@ def report(root: Path, tasks: list[str], arms: list[Arm], scale: Scale, out: Pat
         if found:
             picture = png.with_name(f"robosuite-{task.lower()}-stall.png")
             stall_figure(f"robosuite {task}: the reward model's distance along the policies' episodes", found, picture)
-            text += [*stall_lines(found), "", f"![{task} stalls](results/{picture.name})", ""]
+            text += [*stall_lines(found, task), "", f"![{task} stalls](results/{picture.name})", ""]
         elif any(a.reward in ENCODER_OF for a in begun):
             text += [
                 "Where the policies stall: no reward-model policy of this task is in the cache, and the stall "

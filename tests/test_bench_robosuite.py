@@ -187,6 +187,38 @@ def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_su
     )
 
 
+def test_a_stall_line_says_how_episodes_ended_and_the_tasks_progress(tiny_dataset):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from bench.bench_robosuite import stall_summary
+    from bench.lib.stalls import Stall, TaskProgress, episode_ends, episode_progress
+    from tdrp_cli.data.reader import load_dataset
+
+    short, long = np.linspace(10.0, 9.0, 8), np.full(500, 9.0)
+    off = [np.full(8, 1.0), np.full(500, 2.0)]
+    ended = Stall(
+        "p", [short, short, long], [off[0], off[0], off[1]], [False] * 3, None, ["failure"] * 2 + ["time limit"]
+    )
+    wiped = replace(ended, progress=[0.0, 0.1, 0.5])
+    assert stall_summary(ended).endswith(
+        "; 2 ended at a failure (median 8 steps), 1 by the time limit (median 500 steps)"
+    )
+    said = stall_summary(wiped, TaskProgress("object-state[0]", "of the markers wiped"))
+    assert said.endswith("(median 500 steps); 10% of the markers wiped (median at the episodes' ends)")
+    assert stall_summary(replace(wiped, ends=None)) == stall_summary(
+        Stall("p", wiped.distance, wiped.off_demos, wiped.success)
+    )
+    round_trip = Stall.from_record(wiped.to_record())
+    assert (round_trip.ends, round_trip.progress) == (wiped.ends, wiped.progress)
+    # read off recorded episodes: the maze's expert ends each at a success; progress is the column's final value
+    data = load_dataset(tiny_dataset)
+    assert episode_ends(data) == ["success"] * data.num_episodes
+    name = data.meta.obs_names[1]
+    assert episode_progress(data, TaskProgress(name, "")) == [float(x) for x in data.final_obs[:, 1]]
+
+
 def test_an_arm_that_sets_the_start_shaping_rescales_lambda_alone(shaping_models, tiny_dataset):
     from dataclasses import replace
 

@@ -19,6 +19,35 @@ from tdrp_cli.data.reader import Dataset
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.support import NearestLogged, normaliser
 
+ENDS = ("success", "failure", "time limit")  # a failure: the env ended it without a success
+
+
+@dataclass(frozen=True)
+class TaskProgress:
+    """How far a task got, read off its observation where robosuite observes it (Wipe's
+    `proportion_wiped`): a figure a failure's learned distance cannot give."""
+
+    column: str  # the observation column (its name in the data)
+    what: str  # what the figure is, after the number ("of the markers wiped")
+
+
+def episode_ends(episodes: Dataset) -> list[str]:
+    """How each episode of `episodes` ended, as ENDS names it."""
+    ends = []
+    for e in range(episodes.num_episodes):
+        last = episodes.episode_slice(e).stop - 1
+        if episodes.episode_success[e]:
+            ends.append("success")
+        else:
+            ends.append("failure" if episodes.terminated[last] and not episodes.truncated[last] else "time limit")
+    return ends
+
+
+def episode_progress(episodes: Dataset, progress: TaskProgress) -> list[float]:
+    """The task's progress in each episode's final state."""
+    column = list(episodes.meta.obs_names).index(progress.column)
+    return [float(x) for x in episodes.final_obs[:, column]]
+
 
 @dataclass(frozen=True)
 class Stall:
@@ -33,18 +62,33 @@ class Stall:
     # the figure `off_demos` is judged against, since each encoder normalises its own columns by its
     # own data. None for a record kept before stalls carried it
     demos_off: float | None = None
+    # how each episode ended (ENDS): an env that ends episodes at a failure can be gamed by ending
+    # them; None for a record kept before stalls carried it
+    ends: list[str] | None = None
+    # the task's own progress at each episode's end (`TaskProgress`), where the task has one
+    progress: list[float] | None = None
 
     def to_record(self) -> dict:
         """Plain lists (4 decimals: the figure's resolution), for a record committed beside the report."""
         rounded = [[round(float(x), 4) for x in d] for d in self.distance]
         off = [[round(float(x), 4) for x in o] for o in self.off_demos]
         entry = {"label": self.label, "distance": rounded, "off_demos": off, "success": list(self.success)}
-        return entry if self.demos_off is None else {**entry, "demos_off": round(self.demos_off, 4)}
+        if self.demos_off is not None:
+            entry["demos_off"] = round(self.demos_off, 4)
+        if self.ends is not None:
+            entry["ends"] = list(self.ends)
+        if self.progress is not None:
+            entry["progress"] = [round(float(x), 4) for x in self.progress]
+        return entry
 
     @classmethod
     def from_record(cls, entry: dict) -> Stall:
         arrays = [[np.asarray(x, dtype=float) for x in entry[k]] for k in ("distance", "off_demos")]
-        return cls(entry["label"], *arrays, [bool(s) for s in entry["success"]], entry.get("demos_off"))
+        success = [bool(s) for s in entry["success"]]
+        return cls(entry["label"], *arrays, success, entry.get("demos_off"), entry.get("ends"), entry.get("progress"))
+
+    def lengths(self) -> list[int]:
+        return [len(d) for d in self.distance]  # the states each step acted in
 
     def _episodes(self, succeeded: bool | None) -> list[int]:
         return [i for i, s in enumerate(self.success) if succeeded is None or s == succeeded]
@@ -80,9 +124,12 @@ def _normalised(model: RewardModel, obs: np.ndarray) -> np.ndarray:
     return normaliser(model.encoder)(obs)
 
 
-def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) -> Stall:
+def stall_of(
+    label: str, model: RewardModel, demos: Dataset, episodes: Dataset, progress: TaskProgress | None = None
+) -> Stall:
     """`episodes` (a policy's) seen by `model` and measured against every state of `demos` (the
-    ones its encoder was fitted on), beside the demos' own distance to each other."""
+    ones its encoder was fitted on), beside the demos' own distance to each other; how each
+    episode ended, and the task's progress at its end where `progress` reads one."""
     nearest = NearestLogged(_normalised(model, demos.obs))  # the reward's support guard's search
     distance, off = [], []
     for e in range(episodes.num_episodes):
@@ -90,7 +137,9 @@ def stall_of(label: str, model: RewardModel, demos: Dataset, episodes: Dataset) 
         distance.append(model.distance(obs))
         off.append(nearest(_normalised(model, obs))[0])
     own = demos_stall(model, demos).end_off_demos()
-    return Stall(label, distance, off, [bool(s) for s in episodes.episode_success], own)
+    success = [bool(s) for s in episodes.episode_success]
+    reached = episode_progress(episodes, progress) if progress else None
+    return Stall(label, distance, off, success, own, episode_ends(episodes), reached)
 
 
 def demos_stall(model: RewardModel, demos: Dataset, count: int = 3) -> Stall:

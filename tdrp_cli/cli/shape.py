@@ -31,9 +31,7 @@ def shape_command(
             "an episode the env ends at a failure charged lambda*d(s')/(1-gamma) at its end."
         ),
     ] = "paper",
-    gamma: Annotated[
-        float, typer.Option(help="Discount of the potential and absorbing forms (the learner's).")
-    ] = 0.99,
+    gamma: Annotated[float, typer.Option(help="Discount of the potential and absorbing forms (the learner's).")] = 0.99,
     support: Annotated[
         list[Path] | None,
         typer.Option(

@@ -28,6 +28,5 @@ class TrueDistance(FormulaShaping):
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return self._lookup(np.asarray(obs)[:, :2])  # achieved_goal = x, y
 
-
     def describe(self) -> dict:
         return {"kind": "true shortest-path distance", "lambda": self.lam, "form": self.form, "env_spec": self.env_spec}

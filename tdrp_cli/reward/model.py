@@ -118,7 +118,6 @@ class RewardModel(FormulaShaping):
         centres = torch.from_numpy(goals.centres)
         return cls(encoder, centres, float(lam), form, gamma, goals.mode, env_spec, preset or "", states, step, support)
 
-
     def describe(self) -> dict:
         return {
             "kind": "reward model",

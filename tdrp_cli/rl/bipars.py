@@ -125,7 +125,6 @@ class GoalStateDistance(FormulaShaping):
     def distance(self, obs: np.ndarray) -> np.ndarray:
         return goal_distance(np.asarray(obs, np.float32), self.goal_states).astype(np.float64)
 
-
     def describe(self) -> dict:
         return {
             "kind": "raw Euclidean distance to the nearest goal state",
