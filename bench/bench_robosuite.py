@@ -14,7 +14,8 @@ on Door, else lambda * d(s_0) = 0.5 as for the maze: `TABLE_2_HERE`). Arms, each
 - on Door, the reward models tried on the way to the one that opened the door (README): the model
   updated online (Algorithm 1), qrl fitted on the demos beside random play from their starts, on
   the object state alone, with the gripper's opening. The tasks after Door run the issue's arms
-  with the reward model in the recipe that worked there (`ARMS_AFTER_DOOR`).
+  with the reward model in the recipe that worked there (`ARMS_AFTER_DOOR`), and arms of their own
+  for what failed there (`MADE_AFTER_DOOR`, which Door does not run).
 
 Figures: success over the last 100 training episodes at 100k / 200k / 300k env steps (each seed,
 then the mean), env steps to the first success, to 50% and to 80% (the target), deterministic
@@ -303,6 +304,17 @@ ARMS = (
     ),
 )
 
+# arms made for a task after Door, from what failed there (Lift's grasp, Wipe's early ends): Door
+# never ran them, and its table does not list them
+MADE_AFTER_DOOR = (
+    "sac-model-object-grip-noisy-support",
+    "sac-model-object-grip-noisy-support-steep",
+    "sac-model-object-support-potential",
+    "sac-model-object-support-absorbing",
+)
+# each task's arms: Door every arm but those, the others as ARMS_AFTER_DOOR says
+TASK_ARMS = {"Door": tuple(a.key for a in ARMS if a.key not in MADE_AFTER_DOOR), **ARMS_AFTER_DOOR}
+
 
 @dataclass(frozen=True)
 class Scale:
@@ -326,7 +338,7 @@ class Scale:
     ppo: LearnerPreset = PAPER
 
     def seeds_of(self, task: str, arm: Arm) -> int:
-        if arm.key not in ARMS_AFTER_DOOR.get(task, (arm.key,)):
+        if arm.key not in TASK_ARMS[task]:
             return 0
         return arm.seeds or (self.seeds or {"Door": 3}).get(task, 1)
 

@@ -148,15 +148,17 @@ def test_success_at_a_mark_some_seeds_have_not_reached_has_no_mean():
 
 
 def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it():
-    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, RECIPE, TASKS, Scale
+    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, MADE_AFTER_DOOR, RECIPE, TASK_ARMS, TASKS, Scale
 
     known = {a.key: a for a in ARMS}
-    assert set(ARMS_AFTER_DOOR) == set(TASKS) - {"Door"}
-    for task, keys in ARMS_AFTER_DOOR.items():
+    assert set(ARMS_AFTER_DOOR) == set(TASKS) - {"Door"} and set(TASK_ARMS) == set(TASKS)
+    for task, keys in TASK_ARMS.items():
         assert set(keys) <= set(known), task  # a misspelt key would drop its arm without a word
         ran = {a.key for a in ARMS if Scale().seeds_of(task, a)}
         assert ran == set(keys) and RECIPE in ran, task
-    assert all(Scale().seeds_of("Door", a) for a in ARMS)  # Door runs every arm
+    # Door runs every arm but those made for the tasks after it, each of which one of them runs
+    assert {a.key for a in ARMS if Scale().seeds_of("Door", a)} == set(known) - set(MADE_AFTER_DOOR)
+    assert all(any(key in keys for keys in ARMS_AFTER_DOOR.values()) for key in MADE_AFTER_DOOR)
 
 
 def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_success():
