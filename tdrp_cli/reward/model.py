@@ -2,9 +2,8 @@
 shaping r' = R(s,a) + gamma * Phi(s') - Phi(s), Phi(s) = -lambda * min_k ||phi(s) - c_k||
 (`potential`, Ng et al. 1999), or the paper's with an episode the env ends at a failure charged
 lambda * d(s') / (1 - gamma) at its end (`absorbing`; reward/interface.py). s' is the state the
-action led to. With a support (the logged
-states, reward/support.py), d is guarded: well off the data no state rates better than the
-nearest logged one.
+action led to. With a support (the logged states, reward/support.py), d is guarded: well off the
+data no state rates better than the nearest logged one.
 
 One `torch.save` of tensors and primitives: the encoder, the centres, lambda, the form, the obs
 dim and env spec it was made for, and the support's states, slope and tube where it has one.
