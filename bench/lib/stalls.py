@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdrp_cli.data.reader import Dataset
+from tdrp_cli.reward.interface import failure_ends
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.reward.support import NearestLogged, normaliser
 
@@ -32,15 +33,12 @@ class TaskProgress:
 
 
 def episode_ends(episodes: Dataset) -> list[str]:
-    """How each episode of `episodes` ended, as ENDS names it."""
-    ends = []
-    for e in range(episodes.num_episodes):
-        last = episodes.episode_slice(e).stop - 1
-        if episodes.episode_success[e]:
-            ends.append("success")
-        else:
-            ends.append("failure" if episodes.terminated[last] and not episodes.truncated[last] else "time limit")
-    return ends
+    """How each episode of `episodes` ended, as ENDS names it (a failure as the shaping's
+    `failure_ends` tells one)."""
+    last = episodes.episode_starts + episodes.episode_lengths - 1
+    failed = failure_ends(episodes.terminated[last], episodes.truncated[last], episodes.episode_success)
+    succeeded = episodes.episode_success
+    return ["success" if s else "failure" if f else "time limit" for s, f in zip(succeeded, failed, strict=True)]
 
 
 def episode_progress(episodes: Dataset, progress: TaskProgress) -> list[float]:

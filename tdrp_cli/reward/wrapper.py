@@ -71,12 +71,9 @@ class ShapedReward(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         rewards = rewards.astype(np.float64)
         shaped = rewards.copy()
+        timeouts = [info.get("TimeLimit.truncated", False) for info in infos]
         if self.model is not None:
-            failed = failure_ends(
-                dones,
-                [info.get("TimeLimit.truncated", False) for info in infos],
-                [info.get("success", False) for info in infos],
-            )
+            failed = failure_ends(dones, timeouts, [info.get("success", False) for info in infos])
             reached = obs.copy()
             for i in np.flatnonzero(dones):
                 reached[i] = infos[i]["terminal_observation"]
@@ -95,7 +92,7 @@ class ShapedReward(VecEnvWrapper):
             info["shaped_reward"] = float(shaped[i])
             self._succeeded[i] |= bool(info.get("success", False))
             if dones[i]:
-                self._judge_end(failed=not self._succeeded[i] and not info.get("TimeLimit.truncated", False))
+                self._judge_end(failed=bool(failure_ends(True, timeouts[i], self._succeeded[i])))
                 info["tdrp_episode"] = {
                     "raw_return": float(self._raw[i]),
                     "shaped_return": float(self._shaped[i]),

@@ -3,8 +3,9 @@
 The buffer keeps the raw reward of every transition, its real next state (the final state at
 an episode's end) and whether it succeeded (so the absorbing form can tell an episode ended at a
 failure from one ended at the goal); each sampled batch is shaped by the current reward model in
-one batched numpy pass. So an online update of the encoder (Algorithm 1) reshapes every stored transition, not only
-the ones collected after it, and a run can swap reward models without refilling its buffer.
+one batched numpy pass. So an online update of the encoder (Algorithm 1) reshapes every stored
+transition, not only the ones collected after it, and a run can swap reward models without
+refilling its buffer.
 
 Saved as plain arrays (`.npz`, read with allow_pickle=False), never SB3's pickled buffer file.
 """
@@ -98,7 +99,7 @@ def load_buffer(buffer: ShapedReplayBuffer, path: Path) -> int:
                 values = stored[name]
                 getattr(buffer, name)[: len(values)] = values
             if "successes" not in _ARRAYS_OF_VERSION[version]:
-                rows = len(stored["dones"])
+                rows = size if full else pos
                 buffer.successes[:rows] = buffer.dones[:rows] * (1 - buffer.timeouts[:rows])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ModelFileError(f"{path}: unreadable replay buffer ({str(exc).splitlines()[0][:120]})") from None
