@@ -123,7 +123,13 @@ ARMS_AFTER_DOOR = {
         "sac-model-object-grip-noisy-support-steep",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
-    "Wipe": (RECIPE, "sac-sparse", "sac-model-object-support-potential", "sac-model-object-support-absorbing"),
+    "Wipe": (
+        RECIPE,
+        "sac-sparse",
+        "sac-model-object-support-potential",
+        "sac-model-object-support-absorbing",
+        "sac-model-object-support-absorbing-demos",
+    ),
 }
 
 
@@ -148,6 +154,9 @@ class Arm:
     # the shaping formula (`shape --form`): `potential` or `absorbing` where the env ends episodes at
     # a failure, since the paper's r - lambda * d(s') charges every step, so ending an episode early pays
     form: str = "paper"
+    # `train --demos`: half of every SAC batch drawn from the task's expert demos (the ones its
+    # encoder is fitted on), their recorded sparse rewards shaped as the policy's
+    demos: bool = False
 
 
 ARMS = (
@@ -242,6 +251,20 @@ ARMS = (
         support=True,
         form="absorbing",
     ),
+    # that arm's policy came to the table and wiped 1 marker of 100: along the demos the distance
+    # falls only as markers are wiped, a stretch of precise work the learner has to find by chance.
+    # With the demos in half of every batch (RLPD's symmetric sampling) the critic learns what
+    # wiping earns from the start
+    Arm(
+        "sac-model-object-support-absorbing-demos",
+        "SAC, reward model (qrl on the object state, guarded by the demos), failures absorbing, demos in its batches",
+        "sac",
+        "model-object",
+        seeds=1,
+        support=True,
+        form="absorbing",
+        demos=True,
+    ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
     # success; with the episode ended at a success (this project's robosuite default) hovering by
@@ -312,6 +335,7 @@ MADE_AFTER_DOOR = (
     "sac-model-object-grip-noisy-support-steep",
     "sac-model-object-support-potential",
     "sac-model-object-support-absorbing",
+    "sac-model-object-support-absorbing-demos",
 )
 # each task's arms: Door every arm but those, the others as ARMS_AFTER_DOOR says
 TASK_ARMS = {"Door": tuple(a.key for a in ARMS if a.key not in MADE_AFTER_DOOR), **ARMS_AFTER_DOOR}
@@ -481,9 +505,11 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
         online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos_of(root, task, scale))]}}
     shaping = {"shaping": "bipars", "bipars_options": {"f": arm.bipars}} if arm.bipars else {}
+    demos = {"demos": (demos_of(root, task, scale),)} if arm.demos else {}
     return {
         **online,
         **shaping,
+        **demos,
         "env": env_of(task, scale, dense=arm.reward == "dense", ends_at_success=arm.dense_ends_at_success),
         "learner": learner,
         "preset": "robosuite" if arm.algo == "sac" else "paper",

@@ -161,6 +161,23 @@ def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it
     assert all(any(key in keys for keys in ARMS_AFTER_DOOR.values()) for key in MADE_AFTER_DOOR)
 
 
+def test_an_arm_with_demos_samples_the_demos_its_encoder_is_fitted_on(tmp_path, monkeypatch):
+    import bench.bench_robosuite as bench
+    from tdrp_cli.rl.config import TrainConfig
+
+    scale = bench.Scale.smoke()
+    recorded = tmp_path / "Wipe-expert.mcap"  # where the cache keeps the task's demos (not collected here)
+    monkeypatch.setattr(
+        bench, "demos_of", lambda root, task, s: recorded if (root, task, s) == (tmp_path, "Wipe", scale) else None
+    )
+    for arm in bench.ARMS:
+        config = bench.run_config("Wipe", arm, 0, scale, tmp_path)
+        assert config.get("demos") == ((recorded,) if arm.demos else None), arm.key
+    with_demos = next(a for a in bench.ARMS if a.demos)
+    config = TrainConfig(run_dir=tmp_path / "run", **bench.run_config("Wipe", with_demos, 0, scale, tmp_path))
+    assert config.to_dict()["demos"] == [str(recorded)] and config.sampled_demo_ratio == 0.5
+
+
 def test_a_stall_line_judges_failures_by_where_they_stop_and_successes_at_the_success():
     import numpy as np
 

@@ -17,6 +17,7 @@ import typer
 
 from tdrp_cli.cli._common import JsonOpt, deferred_progress, drop_hint, parse_sizes, print_json
 from tdrp_cli.interrupt import exit_code
+from tdrp_cli.rl.demos import DEFAULT_DEMO_RATIO
 from tdrp_cli.rl.presets import settings
 
 LEARNER_SETTINGS = settings()
@@ -84,6 +85,22 @@ def _train(
         float | None,
         typer.Option(help="--shaping bipars: Adam's learning rate on z_phi (one step a rollout). [default: 0.001]"),
     ] = None,
+    demos: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="SAC: logged episodes of this env (e.g. `collect --policy expert`), repeatable; a share of every "
+            "batch is drawn from them (RLPD's symmetric sampling), their raw rewards as recorded, shaped as the "
+            "policy's.",
+            show_default=False,
+        ),
+    ] = None,
+    demo_ratio: Annotated[
+        float | None,
+        typer.Option(
+            help=f"--demos: the share of each batch drawn from them. [default: {DEFAULT_DEMO_RATIO}]",
+            show_default=False,
+        ),
+    ] = None,
     init_policy: Annotated[Path | None, typer.Option(help="Start from this policy (skill chaining).")] = None,
     checkpoint_every: Annotated[int, typer.Option(help="Env steps between checkpoints.")] = 50_000,
     vec_env: Annotated[str, typer.Option(help="subproc (SubprocVecEnv), dummy (one process) or auto.")] = "auto",
@@ -122,6 +139,8 @@ def _train(
         "vec_env": vec_env,
         "shaping": shaping,
         "goals": goals,
+        "demos": tuple(demos or ()),
+        "demo_ratio": demo_ratio,
     }
     if resume:  # the run's own config.json, and what the command line gives again (checked against it)
         given = {name for name in ctx.params if _given(ctx, name)}

@@ -192,13 +192,13 @@ def bipars_reward(config, reward: Reward | None) -> WeightedShaping:
 
 def _goal_states(config, reward: Reward | None) -> tuple[np.ndarray, dict, object]:
     """The raw goal states of --bipars-f euclid: of --goals, or those the reward model keeps."""
-    from tdrp_cli.rl.config import reward_fingerprint
+    from tdrp_cli.rl.config import file_fingerprint
 
     if config.goals is not None and reward is not None:
         raise OptionError("--bipars-f euclid: give --goals or --reward-model (its goal states), not both")
     if config.goals is not None:
         states, where = GoalSet.load(config.goals).goal_states, config.goals
-        source = {"goals_sha256": reward_fingerprint(config.goals)}
+        source = {"goals_sha256": file_fingerprint(config.goals)}
     elif reward is not None:
         states, where, source = getattr(reward, "goal_states", None), config.reward_model or "the reward", {}
     else:

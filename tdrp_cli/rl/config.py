@@ -42,6 +42,8 @@ class TrainConfig:
     shaping: str = "fixed"  # fixed: the reward model's shaping as it is; bipars: a learned weight (rl/bipars.py)
     goals: Path | None = None  # --bipars-f euclid: the goals file whose raw goal states f measures to
     bipars_options: dict = field(default_factory=dict)  # --bipars-*: see BiparsOptions
+    demos: tuple[Path, ...] = ()  # SAC: logged episodes a share of every batch is drawn from (rl/demos.py)
+    demo_ratio: float | None = None  # that share; None: DEFAULT_DEMO_RATIO
 
     def __post_init__(self) -> None:
         if self.timesteps < 1:
@@ -58,7 +60,29 @@ class TrainConfig:
 
             OnlineOptions.from_dict(self.online_options)  # a bad value fails here, before any file
         self._check_shaping()
+        self._check_demos()
         parse_env_spec(self.env)
+
+    def _check_demos(self) -> None:
+        from tdrp_cli.rl.demos import check_demo_ratio
+
+        object.__setattr__(self, "demos", tuple(Path(p) for p in self.demos))
+        if not self.demos:
+            if self.demo_ratio is not None:
+                raise OptionError("--demo-ratio: only with --demos")
+            return
+        if not self.learner.off_policy:
+            raise OptionError(
+                f"--demos: SAC only (its batches are sampled from a replay buffer), not --algo {self.algo}"
+            )
+        check_demo_ratio(self.sampled_demo_ratio)
+
+    @property
+    def sampled_demo_ratio(self) -> float:
+        """The share of each SAC batch drawn from --demos."""
+        from tdrp_cli.rl.demos import DEFAULT_DEMO_RATIO
+
+        return DEFAULT_DEMO_RATIO if self.demo_ratio is None else self.demo_ratio
 
     def _check_shaping(self) -> None:
         from tdrp_cli.rl.bipars import SHAPINGS, BiparsOptions
@@ -94,7 +118,15 @@ class TrainConfig:
             "checkpoint_every": self.checkpoint_every,
             "vec_env": self.vec_env_kind,
             **self._shaping_record(),
+            **self._demos_record(),
         }
+
+    def _demos_record(self) -> dict:
+        """The demos and their share, where a run has them; nothing otherwise (so a record made
+        before the option existed reads, and a benchmark's cache key stays, the same)."""
+        if not self.demos:
+            return {}
+        return {"demos": [str(p) for p in self.demos], "demo_ratio": self.sampled_demo_ratio}
 
     def _shaping_record(self) -> dict:
         """A bipars run's shaping (the options resolved); nothing for a fixed one, so a record made
@@ -149,6 +181,8 @@ class TrainConfig:
             shaping=record.get("shaping", "fixed"),
             goals=Path(record["goals"]) if record.get("goals") else None,
             bipars_options=record.get("bipars_options", {}),
+            demos=tuple(Path(p) for p in record.get("demos", ())),
+            demo_ratio=record.get("demo_ratio"),
         )
 
 
@@ -165,6 +199,8 @@ FLAGS = {
     "online_options": "--online-*",
     "shaping": "--shaping",
     "bipars_options": "--bipars-*",
+    "demos": "--demos",
+    "demo_ratio": "--demo-ratio",
 }
 
 
@@ -198,8 +234,9 @@ def resume_config(run_dir: Path, **given) -> TrainConfig:
     return replace(recorded, learner=learner, **given)
 
 
-def reward_fingerprint(path: Path) -> str:
-    """A reward model file's identity, so a resumed run knows it has the same one wherever it moved."""
+def file_fingerprint(path: Path) -> str:
+    """A file's identity (a reward model, goals, demos), so a resumed run knows it has the same one
+    wherever it moved."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
@@ -209,7 +246,7 @@ def reward_header(config: TrainConfig, reward) -> dict | None:
         return None
     header = {"path": str(config.reward_model) if config.reward_model else None}
     if config.reward_model is not None:
-        header["sha256"] = reward_fingerprint(config.reward_model)
+        header["sha256"] = file_fingerprint(config.reward_model)
     return {**header, **reward.describe()}
 
 
@@ -220,7 +257,8 @@ def check_resume(config: TrainConfig, record: dict, run: RunDir) -> None:
     if config.shaping != record.get("shaping", "fixed"):
         raise _contradiction("--shaping", config.shaping, record.get("shaping", "fixed"), run)
     # the reward's files may move: the reward header's fingerprints say whether they are the same
-    for key in sorted(set(record) & set(now) - RESUME_MAY_CHANGE - {"learner", "reward_model", "goals"}):
+    # and so may the demos': `check_same_demos` compares their fingerprints
+    for key in sorted(set(record) & set(now) - RESUME_MAY_CHANGE - {"learner", "reward_model", "goals", "demos"}):
         if now[key] != record[key]:
             raise _contradiction(FLAGS.get(key, key), now[key], record[key], run)
     for key, value in now["learner"].items():
@@ -253,6 +291,30 @@ def check_same_reward(config: TrainConfig, header: dict | None, record: dict, ru
         raise OptionError(
             f"--reward-model {config.reward_model}: not the reward model the run in {run.path} was started "
             f"with ({record['reward_model']}); a resumed run keeps its reward"
+        )
+
+
+def demos_header(config: TrainConfig, demos) -> dict | None:
+    """What config.json records of the --demos (`demos`: their DemoTransitions): each file's
+    fingerprint and how many transitions they hold."""
+    if demos is None:
+        return None
+    return {
+        "sha256": [file_fingerprint(p) for p in demos.shards],
+        "transitions": len(demos),
+        "episodes": demos.episodes,
+    }
+
+
+def check_same_demos(config: TrainConfig, header: dict | None, record: dict, run: RunDir) -> None:
+    """The same demos as the run's first start, wherever their files moved (their share is a
+    config field, which `check_resume` compares)."""
+    before = record.get("demos_data")
+    if (before is None) != (header is None) or (header is not None and header["sha256"] != before["sha256"]):
+        given = " ".join(map(str, config.demos)) or "none"
+        raise OptionError(
+            f"--demos {given}: not the demos the run in {run.path} was started with "
+            f"({' '.join(record.get('demos', [])) or 'none'}); a resumed run keeps its demos"
         )
 
 

@@ -5,7 +5,8 @@ an episode's end) and whether it succeeded (so the absorbing form can tell an ep
 failure from one ended at the goal); each sampled batch is shaped by the current reward model in
 one batched numpy pass. So an online update of the encoder (Algorithm 1) reshapes every stored
 transition, not only the ones collected after it, and a run can swap reward models without
-refilling its buffer.
+refilling its buffer. With `train --demos` a share of each batch comes from logged episodes kept
+beside the buffer (rl/demos.py) and is shaped in the same pass.
 
 Saved as plain arrays (`.npz`, read with allow_pickle=False), never SB3's pickled buffer file.
 """
@@ -23,6 +24,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from tdrp_cli.artifacts import atomic_output
 from tdrp_cli.errors import ModelFileError
 from tdrp_cli.reward.interface import Reward, failure_ends
+from tdrp_cli.rl.demos import DemoTransitions, demo_split
 
 BUFFER_FORMAT = "tdrp.replay"
 BUFFER_VERSION = 2
@@ -40,25 +42,45 @@ class ShapedReplayBuffer(ReplayBuffer):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.successes = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.demos: DemoTransitions | None = None
+        self.demo_ratio = 0.0
+
+    def mix_demos(self, demos: DemoTransitions | None, ratio: float) -> None:
+        """Draw `ratio` of every batch from `demos` (None: every transition is the policy's)."""
+        self.demos, self.demo_ratio = demos, ratio
+
+    def sample(self, batch_size: int, env=None) -> ReplayBufferSamples:
+        if self.demos is None:
+            return super().sample(batch_size, env)
+        from_demos = demo_split(batch_size, self.demo_ratio)
+        own = self._rows(np.random.randint(0, self.used(), size=batch_size - from_demos))
+        theirs = self.demos.rows(np.random.randint(0, len(self.demos), size=from_demos))
+        return self._shaped({name: np.concatenate([own[name], theirs[name]]) for name in own}, env)
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
         self.successes[self.pos] = [info.get("success", False) for info in infos]
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _get_samples(self, batch_inds: np.ndarray, env=None) -> ReplayBufferSamples:
+        return self._shaped(self._rows(batch_inds), env)
+
+    def _rows(self, batch_inds: np.ndarray) -> dict[str, np.ndarray]:
+        """The stored arrays at these rows, each row's env drawn at random (as SB3 samples)."""
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        obs = self.observations[batch_inds, env_indices, :]
-        next_obs = self.next_observations[batch_inds, env_indices, :]
-        rewards = self.rewards[batch_inds, env_indices]
-        dones, timeouts = self.dones[batch_inds, env_indices], self.timeouts[batch_inds, env_indices]
+        return {name: getattr(self, name)[batch_inds, env_indices] for name in _ARRAYS}
+
+    def _shaped(self, rows: dict[str, np.ndarray], env=None) -> ReplayBufferSamples:
+        """A batch of `_rows`, its rewards shaped by the current reward model in one pass."""
+        obs, next_obs, rewards = rows["observations"], rows["next_observations"], rows["rewards"]
+        dones, timeouts = rows["dones"], rows["timeouts"]
         reward = self.reward_source()
         if reward is not None:
             distance = reward.distance(np.concatenate([obs, next_obs]))
-            failed = failure_ends(dones, timeouts, self.successes[batch_inds, env_indices])
+            failed = failure_ends(dones, timeouts, rows["successes"])
             rewards = reward.shape(rewards.astype(np.float64), distance[: len(obs)], distance[len(obs) :], failed)
         data = (
             self._normalize_obs(obs, env),
-            self.actions[batch_inds, env_indices, :],
+            rows["actions"],
             self._normalize_obs(next_obs, env),
             # dones that are time-outs are not terminal (SB3 keeps them apart)
             (dones * (1 - timeouts)).reshape(-1, 1),

@@ -35,7 +35,15 @@ from tdrp_cli.rl.callbacks import (
     save_atomically,
     save_checkpoint,
 )
-from tdrp_cli.rl.config import TrainConfig, check_resume, check_same_reward, read_record, reward_header
+from tdrp_cli.rl.config import (
+    TrainConfig,
+    check_resume,
+    check_same_demos,
+    check_same_reward,
+    demos_header,
+    read_record,
+    reward_header,
+)
 from tdrp_cli.rl.run_dir import RunDir
 
 
@@ -80,12 +88,14 @@ def versions() -> dict[str, str]:
 @dataclass
 class _Inputs:
     """What validation established: the reward and what config.json records of it, the online
-    data, the env's obs dim."""
+    data, the env's obs dim, the demos SAC samples from and what config.json records of them."""
 
     reward: Reward | None
     reward_header: dict | None
     logged: object | None
     obs_dim: int
+    demos: object | None = None  # rl/demos.py's DemoTransitions
+    demos_header: dict | None = None
 
 
 def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
@@ -105,7 +115,7 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     if record is not None:
         check_same_reward(config, header, record, run)
     probe = make_env(config.env)  # a bad spec fails here
-    obs_dim = probe.observation_space.shape[0]
+    obs_dim, actions = probe.observation_space.shape[0], probe.action_space
     probe.close()
     where = config.reward_model or "the reward"
     if reward is not None:
@@ -117,20 +127,30 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
 
         options = OnlineOptions.from_dict(config.online_options)
         logged = logged_episodes(options.data, obs_dim, "drop" if options.drop_nonfinite else "error")
+    demos = None
+    if config.demos:
+        from tdrp_cli.rl.demos import demo_transitions
+
+        demos = demo_transitions(config.demos, config.env, obs_dim, actions.low, actions.high)
+    demos_record = demos_header(config, demos)
+    if record is not None:
+        check_same_demos(config, demos_record, record, run)
     if not config.resume:
         if run.path.exists() and any(run.path.iterdir()):
             raise OptionError(
                 f"{run.path}: already holds files; pass --resume to continue that run, or a new directory"
             )
         check_parent(run.path)
-    return _Inputs(reward, header, logged, obs_dim)
+    return _Inputs(reward, header, logged, obs_dim, demos, demos_record)
 
 
-def _write_records(config: TrainConfig, run: RunDir, header: dict | None) -> None:
+def _write_records(config: TrainConfig, run: RunDir, inputs: _Inputs) -> None:
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     # what the learner was given, after the preset's caps (PPO: batch_size <= n_steps * num_envs)
     used = {k: v for k, v in config.learner.kwargs().items() if k != "policy_kwargs"}
-    resolved = {**config.to_dict(), "learner_used": used, "reward": header, "started": stamp}
+    resolved = {**config.to_dict(), "learner_used": used, "reward": inputs.reward_header, "started": stamp}
+    if inputs.demos_header is not None:
+        resolved["demos_data"] = inputs.demos_header
     run.write_json(run.resume_config(stamp) if config.resume else run.config, resolved)
     with open(run.command, "a") as stream:
         stream.write(shlex.join(["tdrp", *sys.argv[1:]]) + "\n")
@@ -198,12 +218,13 @@ def _new(config: TrainConfig, env):
     )
 
 
-def _model(config: TrainConfig, run: RunDir, env):
+def _model(config: TrainConfig, run: RunDir, env, demos=None):
     from tdrp_cli.policy_file import load_policy
 
     model = _resumed(config, run, env) if config.resume else _new(config, env)
     if config.learner.off_policy:  # the buffer shapes each sampled batch with the env's current reward model
         model.replay_buffer.reward_source = lambda: env.model
+        model.replay_buffer.mix_demos(demos, config.sampled_demo_ratio)
     if config.resume:
         return model
     if config.init_policy is not None:  # skill chaining: the previous skill's weights, this run's settings
@@ -248,14 +269,14 @@ def _build(
         bipars = Bipars(inputs.obs_dim, BiparsOptions.from_dict(config.bipars_options), config.learner, config.seed)
         env = bipars.observed(env, inputs.reward)
     try:
-        model = _model(config, run, env)
+        model = _model(config, run, env, inputs.demos)
         if bipars is not None and config.resume:
             bipars.resume(run, int(model.num_timesteps), env)
     except BaseException:
         env.close()
         raise
     run.path.mkdir(exist_ok=True)
-    _write_records(config, run, inputs.reward_header)
+    _write_records(config, run, inputs)
     done_steps = model.num_timesteps if config.resume else 0
     if config.resume and run.progress.exists():  # SB3 rewrites it; keep the old rows
         run.progress.rename(run.progress_before(done_steps))
