@@ -10,17 +10,24 @@ from conftest import ENV, TINY_PPO, TINY_SAC, run_tdrp
 from gymnasium import spaces
 
 from tdrp_cli.data.reader import load_dataset
+from tdrp_cli.envs import make_env
 from tdrp_cli.reward.model import RewardModel
-from tdrp_cli.rl.demos import demo_split, demo_transitions
+from tdrp_cli.rl.demos import as_transitions, demo_split, demo_transitions
 from tdrp_cli.rl.replay import ShapedReplayBuffer
 from tdrp_cli.rl.run_dir import RunDir
 
-BOUNDS = np.array([-1.0, -1.0]), np.array([1.0, 1.0])  # PointMaze's actions
+
+@pytest.fixture(scope="module")
+def demos(tiny_dataset):
+    env = make_env(ENV)
+    try:
+        yield demo_transitions((tiny_dataset,), ENV, env)
+    finally:
+        env.close()
 
 
-def test_transitions_follow_each_episode_to_its_final_state(tiny_dataset):
+def test_transitions_follow_each_episode_to_its_final_state(tiny_dataset, demos):
     data = load_dataset(tiny_dataset)
-    demos = demo_transitions((tiny_dataset,), ENV, data.obs.shape[1], *BOUNDS)
     assert len(demos) == data.num_steps and demos.episodes == data.num_episodes
     for e in range(data.num_episodes):
         rows = data.episode_slice(e)
@@ -30,13 +37,13 @@ def test_transitions_follow_each_episode_to_its_final_state(tiny_dataset):
         assert demos.dones[rows].tolist() == [0.0] * (len(states) - 2) + [1.0]
     assert np.array_equal(demos.successes, data.success.astype(np.float32))
     assert not demos.timeouts.any()  # the expert's episodes end at the goal
-    assert np.allclose(demos.actions, np.clip(data.actions, -1, 1))  # [-1, 1] bounds: the actions as logged
+    assert np.allclose(demos.actions, np.clip(data.actions, -1, 1))  # PointMaze's bounds [-1, 1]: as logged
 
 
 def test_actions_are_scaled_to_the_learners_range_as_sb3_stores_its_own(tiny_dataset):
     data = load_dataset(tiny_dataset)
     low, high = np.array([-2.0, 0.0]), np.array([2.0, 4.0])
-    demos = demo_transitions((tiny_dataset,), ENV, data.obs.shape[1], low, high)
+    demos = as_transitions(data, low, high)
     expected = np.clip(2 * (data.actions - low) / (high - low) - 1, -1, 1)
     assert np.allclose(demos.actions, expected, atol=1e-6)
 
@@ -47,10 +54,8 @@ def test_demo_split_keeps_both_sources_in_every_batch():
     assert demo_split(1, 0.5) == 0
 
 
-def test_a_batch_draws_its_share_from_the_demos_shaped_as_the_policys(tiny_dataset, tiny_models):
-    data = load_dataset(tiny_dataset)
-    obs_dim = data.obs.shape[1]
-    demos = demo_transitions((tiny_dataset,), ENV, obs_dim, *BOUNDS)
+def test_a_batch_draws_its_share_from_the_demos_shaped_as_the_policys(demos, tiny_models):
+    obs_dim = demos.observations.shape[1]
     space = spaces.Box(-10, 10, (obs_dim,), np.float32)
     buffer = ShapedReplayBuffer(64, space, spaces.Box(-1, 1, (2,), np.float32), device="cpu")
     rng = np.random.default_rng(0)
@@ -115,17 +120,25 @@ def test_a_run_started_without_demos_resumes_without_them(tiny_dataset, tmp_path
         (["--demos", "{data}", "--demo-ratio", "1", *TINY_SAC], "--demo-ratio must be in (0, 1)"),
         (["--demos", "{missing}", *TINY_SAC], "missing.mcap"),
         (["--demos", "{damaged}", *TINY_SAC], "damaged.mcap"),
-        (["--demos", "{medium}", *TINY_SAC], "recorded on maze:medium, the run's env is"),
+        (["--demos", "{medium}", *TINY_SAC], "obs/action dims 8/2, the run's env 10/2"),
+        (["--demos", "{layout}", *TINY_SAC], "another maze layout"),
     ],
 )
 def test_bad_demos_are_refused_before_anything_is_written(options, problem, tiny_dataset, tmp_path):
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(tiny_dataset.read_bytes()[:200])
     medium = tmp_path / "medium.mcap"
+    layout = tmp_path / "layout.mcap"
+    env = ENV
     if "{medium}" in options:
         assert run_tdrp("collect", "maze:medium", "--policy", "random", "--episodes", "1", "-o", medium).code == 0
+    if "{layout}" in options:  # generated layouts share a name: the recorded layout tells them apart
+        env = "maze:random?seed=1"
+        assert (
+            run_tdrp("collect", "maze:random?seed=2", "--policy", "random", "--episodes", "1", "-o", layout).code == 0
+        )
     paths = {"data": tiny_dataset, "missing": tmp_path / "missing.mcap", "damaged": damaged, "medium": medium}
-    options = [str(o).format(**paths) for o in options]
-    result = run_tdrp("train", ENV, "-o", tmp_path / "run", "--timesteps", "200", *options)
+    options = [str(o).format(**paths, layout=layout) for o in options]
+    result = run_tdrp("train", env, "-o", tmp_path / "run", "--timesteps", "200", *options)
     assert result.code == 2 and problem in result.error_line()
     assert not (tmp_path / "run").exists()

@@ -582,8 +582,8 @@ def _first_difference(first: Sequence[str], other: Sequence[str]) -> str:
     return f"at {at}: {mine}, there {theirs}"
 
 
-def _incompatibility(first: DatasetMeta, first_path: Path, meta: DatasetMeta) -> str | None:
-    """Why a shard cannot be read with the first one, or None. The env must be the same (family
+def incompatibility(first: DatasetMeta, first_path: Path | str, meta: DatasetMeta) -> str | None:
+    """Why a shard cannot be read with the first one (or used in the env `first` describes), or None. The env must be the same (family
     and name; for maze data with a recorded layout, the same layout, whatever its name); its
     options may differ (start=random beside start=fixed, another time limit), since whatever
     changes the observation itself changes the dims or the names, which must match too."""
@@ -610,8 +610,8 @@ def _incompatibility(first: DatasetMeta, first_path: Path, meta: DatasetMeta) ->
 
 def check_compatible(first: DatasetMeta, first_path: Path, meta: DatasetMeta, path: Path) -> None:
     """Shards read as one dataset must share the format version, the obs and action dims and
-    names, and the env (see `_incompatibility`); the odd one out is named."""
-    problem = _incompatibility(first, first_path, meta)
+    names, and the env (see `incompatibility`); the odd one out is named."""
+    problem = incompatibility(first, first_path, meta)
     if problem is not None:
         raise DatasetError(f"{path}: {problem}: files read together must match")
 

@@ -16,7 +16,7 @@ the options after '?' may differ, as for data read together).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -49,17 +49,9 @@ class DemoTransitions:
     def __len__(self) -> int:
         return len(self.rewards)
 
-    def rows(self, index: np.ndarray) -> dict[str, np.ndarray]:
-        """The arrays ShapedReplayBuffer samples, at these rows."""
-        return {
-            "observations": self.observations[index],
-            "next_observations": self.next_observations[index],
-            "actions": self.actions[index],
-            "rewards": self.rewards[index],
-            "dones": self.dones[index],
-            "timeouts": self.timeouts[index],
-            "successes": self.successes[index],
-        }
+    def rows(self, index: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """These arrays (ShapedReplayBuffer's names, which these fields share) at these rows."""
+        return {name: getattr(self, name)[index] for name in names}
 
 
 def check_demo_ratio(ratio: float) -> None:
@@ -72,28 +64,24 @@ def demo_split(batch_size: int, ratio: float) -> int:
     return min(max(round(batch_size * ratio), 1), batch_size - 1) if batch_size > 1 else 0
 
 
-def demo_transitions(
-    paths: tuple[Path, ...], env: str, obs_dim: int, low: np.ndarray, high: np.ndarray
-) -> DemoTransitions:
-    """The `--demos` episodes as transitions, checked against the run's env (`env`, its obs dim and
-    action bounds) before any run file is written."""
-    from tdrp_cli.data.reader import env_name, load_dataset
+def demo_transitions(paths: tuple[Path, ...], spec: str, env) -> DemoTransitions:
+    """The `--demos` episodes as transitions, checked against the run's env (`env`, made from
+    `spec`) before any run file is written: the same env (for a maze, the same layout), the same
+    observation and action names, as shards read together must be (`incompatibility`)."""
+    from tdrp_cli.collect import CollectConfig, dataset_meta
+    from tdrp_cli.data.reader import incompatibility, load_dataset
 
     data = load_dataset(list(paths))
-    where = paths[0]
-    if env_name(data.meta.env_spec) != env_name(env):
-        raise DatasetError(
-            f"{where}: recorded on {data.meta.env_spec}, the run's env is {env}: the demos' states and rewards "
-            "must be the run's env's (only the options after '?' may differ)"
-        )
-    if (data.meta.obs_dim, data.meta.action_dim) != (obs_dim, len(low)):
-        raise DatasetError(
-            f"{where}: obs/action dims {data.meta.obs_dim}/{data.meta.action_dim}, the env's {obs_dim}/{len(low)}"
-        )
-    return _transitions(data, low, high)
+    here = replace(dataset_meta(CollectConfig(spec, Path()), env, "", "", 0), format_version=data.meta.format_version)
+    for path, meta in zip(data.shards, data.metas, strict=True):
+        problem = incompatibility(here, "the run's env", meta)
+        if problem is not None:
+            raise DatasetError(f"{path}: {problem}: demos must be of the run's env")
+    return as_transitions(data, env.action_space.low, env.action_space.high)
 
 
-def _transitions(data: Dataset, low: np.ndarray, high: np.ndarray) -> DemoTransitions:
+def as_transitions(data: Dataset, low: np.ndarray, high: np.ndarray) -> DemoTransitions:
+    """`data`'s steps as transitions, its actions scaled from the bounds [low, high] to [-1, 1]."""
     last = data.episode_starts + data.episode_lengths - 1  # each episode's last step
     next_obs = np.empty_like(data.obs)
     next_obs[:-1] = data.obs[1:]

@@ -54,7 +54,7 @@ class ShapedReplayBuffer(ReplayBuffer):
             return super().sample(batch_size, env)
         from_demos = demo_split(batch_size, self.demo_ratio)
         own = self._rows(np.random.randint(0, self.used(), size=batch_size - from_demos))
-        theirs = self.demos.rows(np.random.randint(0, len(self.demos), size=from_demos))
+        theirs = self.demos.rows(np.random.randint(0, len(self.demos), size=from_demos), _ARRAYS)
         return self._shaped({name: np.concatenate([own[name], theirs[name]]) for name in own}, env)
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:

@@ -115,8 +115,15 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     if record is not None:
         check_same_reward(config, header, record, run)
     probe = make_env(config.env)  # a bad spec fails here
-    obs_dim, actions = probe.observation_space.shape[0], probe.action_space
-    probe.close()
+    obs_dim = probe.observation_space.shape[0]
+    try:
+        demos = None
+        if config.demos:
+            from tdrp_cli.rl.demos import demo_transitions
+
+            demos = demo_transitions(config.demos, config.env, probe)
+    finally:
+        probe.close()
     where = config.reward_model or "the reward"
     if reward is not None:
         check_fits(reward, obs_dim, config.env, where)
@@ -127,11 +134,6 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
 
         options = OnlineOptions.from_dict(config.online_options)
         logged = logged_episodes(options.data, obs_dim, "drop" if options.drop_nonfinite else "error")
-    demos = None
-    if config.demos:
-        from tdrp_cli.rl.demos import demo_transitions
-
-        demos = demo_transitions(config.demos, config.env, obs_dim, actions.low, actions.high)
     demos_record = demos_header(config, demos)
     if record is not None:
         check_same_demos(config, demos_record, record, run)
