@@ -585,9 +585,9 @@ def _first_difference(first: Sequence[str], other: Sequence[str]) -> str:
 def incompatibility(first: DatasetMeta, first_path: Path | str, meta: DatasetMeta) -> str | None:
     """Why a shard cannot be read with the first one (or used in the env `first` describes), or
     None. The env must be the same (family and name; for maze data with a recorded layout, the
-    same layout, whatever its name); its
-    options may differ (start=random beside start=fixed, another time limit), since whatever
-    changes the observation itself changes the dims or the names, which must match too."""
+    same layout, whatever its name); its options may differ (start=random beside start=fixed,
+    another time limit), since whatever changes the observation itself changes the dims or the
+    names, which must match too."""
     if meta.format_version != first.format_version:
         return f"tdrp format version {meta.format_version}, {first_path} version {first.format_version}"
     if (meta.obs_dim, meta.action_dim) != (first.obs_dim, first.action_dim):
