@@ -121,6 +121,9 @@ ARMS_AFTER_DOOR = {
         "sac-model-object-grip-noisy-support",
         # its hovers are downhill to the cube, but by a quarter of the hand-written reward's slope there
         "sac-model-object-grip-noisy-support-steep",
+        # the recipe with the demos in half of every batch: the critic sees the grasp and the lift,
+        # and what they earn, before the policy finds them
+        "sac-model-object-support-demos",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
     "Wipe": (
@@ -251,10 +254,20 @@ ARMS = (
         support=True,
         form="absorbing",
     ),
-    # that arm's policy came to the table and wiped 1 marker of 100: along the demos the distance
-    # falls only as markers are wiped, a stretch of precise work the learner has to find by chance.
-    # With the demos in half of every batch (RLPD's symmetric sampling) the critic learns what
-    # wiping earns from the start
+    # the recipe with the task's demos in half of every batch (`train --demos`, RLPD's symmetric
+    # sampling): the critic learns what the demos' grasp and lift earn before the policy finds them
+    Arm(
+        "sac-model-object-support-demos",
+        "SAC, reward model (qrl on the object state, guarded by the demos), demos in its batches",
+        "sac",
+        "model-object",
+        seeds=1,
+        support=True,
+        demos=True,
+    ),
+    # the absorbing arm's policy came to the table and wiped 1 marker of 100: along the demos the
+    # distance falls only as markers are wiped, a stretch of precise work the learner has to find
+    # by chance; with the demos in its batches the critic learns what wiping earns from the start
     Arm(
         "sac-model-object-support-absorbing-demos",
         "SAC, reward model (qrl on the object state, guarded by the demos), failures absorbing, demos in its batches",
@@ -335,6 +348,7 @@ MADE_AFTER_DOOR = (
     "sac-model-object-grip-noisy-support-steep",
     "sac-model-object-support-potential",
     "sac-model-object-support-absorbing",
+    "sac-model-object-support-demos",
     "sac-model-object-support-absorbing-demos",
 )
 # each task's arms: Door every arm but those, the others as ARMS_AFTER_DOOR says
