@@ -210,7 +210,7 @@ def test_door_training_with_a_reward_model_from_expert_demos(tmp_path):
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "paper" and config["learner"]["n_steps"] == 32 and config["learner"]["num_envs"] == 2
     assert config["reward"]["lambda"] == 0.05
-    assert config["ppo_used"]["batch_size"] == 64  # the preset's 512, capped at n_steps * num_envs
+    assert config["learner_used"]["batch_size"] == 64  # the preset's 512, capped at n_steps * num_envs
     with open(run / "curve.csv", newline="") as stream:
         curve = list(csv.DictReader(stream))
     assert len(curve) == 32 and int(curve[-1]["timesteps"]) == 2048  # one row per 64-step rollout
