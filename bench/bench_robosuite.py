@@ -124,6 +124,8 @@ ARMS_AFTER_DOOR = {
         # the recipe with the demos in half of every batch: the critic sees the grasp and the lift,
         # and what they earn, before the policy finds them
         "sac-model-object-support-demos",
+        # and the demos with the sparse reward alone (RLPD's own set-up): what the reward model adds
+        "sac-sparse-demos",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
     "Wipe": (
@@ -279,6 +281,7 @@ ARMS = (
         demos=True,
     ),
     Arm("sac-sparse", "SAC, sparse reward", "sac", "sparse"),
+    Arm("sac-sparse-demos", "SAC, sparse reward, demos in its batches", "sac", "sparse", seeds=1, demos=True),
     # robosuite's dense reward pays up to 0.5 a step for reaching and turning the handle and 1 at a
     # success; with the episode ended at a success (this project's robosuite default) hovering by
     # the handle for the rest of the horizon earns more than opening the door, so this first arm
@@ -350,6 +353,7 @@ MADE_AFTER_DOOR = (
     "sac-model-object-support-absorbing",
     "sac-model-object-support-demos",
     "sac-model-object-support-absorbing-demos",
+    "sac-sparse-demos",
 )
 # each task's arms: Door every arm but those, the others as ARMS_AFTER_DOOR says
 TASK_ARMS = {"Door": tuple(a.key for a in ARMS if a.key not in MADE_AFTER_DOOR), **ARMS_AFTER_DOOR}
