@@ -311,7 +311,7 @@ def test_the_absorbing_arm_charges_a_failure_as_standing_where_it_ended(shaping_
     model = RewardModel.load(shaping_models / "reward.pt")
     start = GoalSet.load(shaping_models / "goals.pt").start_distance
     demos = load_dataset(tiny_dataset)
-    (absorbing,) = [a for a in ARMS if a.form == "absorbing"]
+    (absorbing,) = [a for a in ARMS if a.form == "absorbing" and not a.demos]
     assert absorbing.key in ARMS_AFTER_DOOR["Wipe"]
     paper = replace(absorbing, form="paper")
     assert model_key(absorbing) != model_key(paper)
