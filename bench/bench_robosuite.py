@@ -37,9 +37,10 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-24 the
-31 runs in the run record had taken about 36 run-hours (6.9M env steps, summed over the record;
-two or three runs at a time): Door's, Lift's (PPO's two arms among them), TwoArmPegInHole's
-recipe and Wipe's recipe, potential, absorbing and sparse arms.
+35 runs in the run record had taken about 41 run-hours (7.4M env steps, summed over the record;
+two or three runs at a time): Door's, Lift's (PPO's two arms and the two with demos in SAC's
+batches among them), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's
+recipe, and Wipe's recipe, potential, absorbing and sparse arms.
 """
 
 from __future__ import annotations
