@@ -294,7 +294,7 @@ def check_same_reward(config: TrainConfig, header: dict | None, record: dict, ru
         )
 
 
-def demos_header(config: TrainConfig, demos) -> dict | None:
+def demos_header(demos) -> dict | None:
     """What config.json records of the --demos (`demos`: their DemoTransitions): each file's
     fingerprint and how many transitions they hold."""
     if demos is None:

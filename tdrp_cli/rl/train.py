@@ -117,6 +117,10 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
     probe = make_env(config.env)  # a bad spec fails here
     obs_dim = probe.observation_space.shape[0]
     try:
+        where = config.reward_model or "the reward"
+        if reward is not None:  # the reward's checks before the demos are read: they cost nothing
+            check_fits(reward, obs_dim, config.env, where)
+            check_discount(reward, config.learner.gamma, str(where))
         demos = None
         if config.demos:
             from tdrp_cli.rl.demos import demo_transitions
@@ -124,17 +128,13 @@ def _validate(config: TrainConfig, reward: Reward | None) -> _Inputs:
             demos = demo_transitions(config.demos, config.env, probe)
     finally:
         probe.close()
-    where = config.reward_model or "the reward"
-    if reward is not None:
-        check_fits(reward, obs_dim, config.env, where)
-        check_discount(reward, config.learner.gamma, str(where))
     logged = None
     if config.online:
         from tdrp_cli.rl.online import OnlineOptions, logged_episodes
 
         options = OnlineOptions.from_dict(config.online_options)
         logged = logged_episodes(options.data, obs_dim, "drop" if options.drop_nonfinite else "error")
-    demos_record = demos_header(config, demos)
+    demos_record = demos_header(demos)
     if record is not None:
         check_same_demos(config, demos_record, record, run)
     if not config.resume:
