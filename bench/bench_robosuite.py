@@ -127,6 +127,7 @@ ARMS_AFTER_DOOR = {
         "sac-model-object-support-demos",
         # and the demos with the sparse reward alone (RLPD's own set-up): what the reward model adds
         "sac-sparse-demos",
+        "sac-model-object-support-demos-layernorm",
     ),
     **{task: (RECIPE, "sac-sparse") for task in SMALLER},
     "Wipe": (
@@ -163,6 +164,7 @@ class Arm:
     # `train --demos`: half of every SAC batch drawn from the task's expert demos (the ones its
     # encoder is fitted on), their recorded sparse rewards shaped as the policy's
     demos: bool = False
+    critic_layer_norm: bool = False  # SAC's Q networks with LayerNorm (`train --critic-layer-norm`)
 
 
 ARMS = (
@@ -258,15 +260,30 @@ ARMS = (
         form="absorbing",
     ),
     # the recipe with the task's demos in half of every batch (`train --demos`, RLPD's symmetric
-    # sampling): the critic learns what the demos' grasp and lift earn before the policy finds them
+    # sampling): the critic learns what the demos' grasp and lift earn before the policy finds them.
+    # Seed 0 reached 96% at 178k on Lift, the first robosuite figure past the target: 3 seeds
     Arm(
         "sac-model-object-support-demos",
         "SAC, reward model (qrl on the object state, guarded by the demos), demos in its batches",
         "sac",
         "model-object",
+        seeds=3,
+        support=True,
+        demos=True,
+    ),
+    # the same with LayerNorm in the critics (`train --critic-layer-norm`, RLPD's remedy for Q
+    # extrapolating on actions only the demos took): seed 0 without it fell from 96% at 190k to
+    # 10% at 200k-205k and climbed back to 97% by 215k
+    Arm(
+        "sac-model-object-support-demos-layernorm",
+        "SAC, reward model (qrl on the object state, guarded by the demos), demos in its batches, "
+        "LayerNorm in its critics",
+        "sac",
+        "model-object",
         seeds=1,
         support=True,
         demos=True,
+        critic_layer_norm=True,
     ),
     # the absorbing arm's policy came to the table and wiped 1 marker of 100: along the demos the
     # distance falls only as markers are wiped, a stretch of precise work the learner has to find
@@ -353,6 +370,7 @@ MADE_AFTER_DOOR = (
     "sac-model-object-support-potential",
     "sac-model-object-support-absorbing",
     "sac-model-object-support-demos",
+    "sac-model-object-support-demos-layernorm",
     "sac-model-object-support-absorbing-demos",
     "sac-sparse-demos",
 )
@@ -520,6 +538,8 @@ def run_config(task: str, arm: Arm, seed: int, scale: Scale, root: Path | None =
     learner = scale.sac if arm.algo == "sac" else scale.ppo
     if arm.squash:
         learner = learner.with_overrides(**SQUASHED_NARROW)
+    if arm.critic_layer_norm:
+        learner = learner.with_overrides(critic_layer_norm=True)
     online = {}
     if arm.online:  # qrl, as offline, on the demos beside the policy's episodes
         online = {"online": True, "online_options": {"method": "qrl", "data": [str(demos_of(root, task, scale))]}}

@@ -1,4 +1,5 @@
-"""The PPO policy behind `--squash`: SB3's actor-critic with the Gaussian's mean held in reach.
+"""tdrp's own SB3 policies: PPO's behind `--squash` (the Gaussian's mean held in reach) and SAC's
+behind `--critic-layer-norm` (LayerNorm in the Q networks).
 
 A squashed policy acts with tanh(u), u ~ N(mean, std). Nothing in SB3's PPO stops the mean from
 drifting far past tanh's saturation (measured on generated mazes: 60-90% of a rollout's actions at
@@ -12,6 +13,10 @@ the same for PPO.
 It also holds BiPaRS's shaping weight z_phi (`ShapingWeight`, rl/bipars.py trains it): a BiPaRS
 policy observes (s, z_phi(s)), so whoever runs one (rollout.py) must evaluate z_phi too, from the
 weight file that belongs to the policy (`policy_file.bipars_weight_file`).
+
+SAC trained with demonstrations in its batches (`--demos`) fits Q on actions the policy itself never
+takes; an unnormalised critic can extrapolate them without bound. RLPD (Ball et al. 2023) puts a
+LayerNorm after every hidden layer of the critics against this; `LayerNormCriticPolicy` does so.
 """
 
 from __future__ import annotations
@@ -23,7 +28,10 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import Distribution, StateDependentNoiseDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, ContinuousCritic
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from tdrp_cli.artifacts import read_torch_file
@@ -55,6 +63,33 @@ class ClippedMeanPolicy(ActorCriticPolicy):
     def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
         mean_actions = th.clamp(self.action_net(latent_pi), -self.clip_mean, self.clip_mean)
         return self.action_dist.proba_distribution(mean_actions, self.log_std, latent_pi)
+
+
+class LayerNormCritic(ContinuousCritic):
+    """SB3's twin Q networks with a LayerNorm after each hidden linear layer (before its activation)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)  # SACPolicy passes its critic's settings by name
+        inputs = kwargs["features_dim"] + get_action_dim(self.action_space)
+        activation = kwargs.get("activation_fn", nn.ReLU)
+        self.q_networks = []
+        for idx in range(self.n_critics):
+            layers = create_mlp(inputs, 1, kwargs["net_arch"], activation, post_linear_modules=[nn.LayerNorm])
+            q_net = nn.Sequential(*layers)
+            self.add_module(f"qf{idx}", q_net)  # replaces SB3's, name for name
+            self.q_networks.append(q_net)
+
+
+class LayerNormCriticPolicy(SACPolicy):
+    """SACPolicy whose critics (and their targets) are `LayerNormCritic`s; the actor is SB3's."""
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return LayerNormCritic(**critic_kwargs).to(self.device)
+
+
+# tdrp's policy classes a saved zip may name (policy_file.py rebuilds them without unpickling)
+OWN_POLICIES = (ClippedMeanPolicy, LayerNormCriticPolicy)
 
 
 def mlp(obs_dim: int, hidden: tuple[int, ...] = HIDDEN) -> nn.Sequential:

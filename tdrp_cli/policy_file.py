@@ -40,11 +40,14 @@ def _check_space(entry: dict[str, Any], space, key: str, path: Path):
 
 def algo_of(path: Path) -> str:
     """`ppo` or `sac`: which learner wrote an SB3 zip (from its readable policy class text)."""
+    from stable_baselines3.sac.policies import SACPolicy
+
     policy = _data(path).get("policy_class", {})
     text = f"{policy.get('__module__', '')} {policy.get('__init__', '')}"
-    if "SACPolicy." in text:
+    own = _own_policy(policy)
+    if "SACPolicy." in text or (own is not None and issubclass(own, SACPolicy)):
         return "sac"
-    if "ActorCriticPolicy." in text or _is_clipped_policy(policy):
+    if "ActorCriticPolicy." in text or own is not None:
         return "ppo"
     raise PolicyError(f"{path}: a policy of neither PPO nor SAC; tdrp loads those two")
 
@@ -64,9 +67,18 @@ def observation_shape(path: Path) -> tuple[int, ...]:
     return tuple(_data(path).get("observation_space", {}).get("_shape") or ())
 
 
-def _is_clipped_policy(entry: dict[str, Any]) -> bool:
-    """tdrp's squashed PPO policy (tdrp_cli/policies.py), known by its module and its own __init__."""
-    return entry.get("__module__") == "tdrp_cli.policies" and "ClippedMeanPolicy." in str(entry.get("__init__"))
+def _own_policy(entry: dict[str, Any]) -> type | None:
+    """One of tdrp's own policy classes (tdrp_cli/policies.py), known by its module and by the
+    methods it defines (SB3 writes each as '<function Class.method at ...>'); None for any other."""
+    if entry.get("__module__") != "tdrp_cli.policies":
+        return None
+    from tdrp_cli.policies import OWN_POLICIES
+
+    defined = [v for v in entry.values() if isinstance(v, str) and v.startswith("<function ")]
+    for policy_class in OWN_POLICIES:
+        if any(text.startswith(f"<function {policy_class.__name__}.") for text in defined):
+            return policy_class
+    return None
 
 
 def _is_replay_buffer(entry: dict[str, Any]) -> bool:
@@ -85,15 +97,13 @@ def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
     from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
     from stable_baselines3.sac.policies import SACPolicy
 
-    from tdrp_cli.policies import ClippedMeanPolicy
-
     if key == "observation_space":
         return _check_space(entry, env.observation_space, key, path)
     if key == "action_space":
         return _check_space(entry, env.action_space, key, path)
     init = str(entry.get("__init__", ""))
-    if key == "policy_class" and _is_clipped_policy(entry):
-        return ClippedMeanPolicy
+    if key == "policy_class" and _own_policy(entry) is not None:
+        return _own_policy(entry)
     if key == "policy_class" and "ActorCriticPolicy." in init:
         return ActorCriticPolicy
     if key == "policy_class" and "SACPolicy." in init:

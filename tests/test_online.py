@@ -61,7 +61,7 @@ def test_online_and_skill_chaining(shaping_models, tiny_dataset, tmp_path):
         *TINY_PPO[:-1],
         "64,64",
     )
-    assert wrong.code == 2 and "does not match --net-arch" in wrong.error_line()
+    assert wrong.code == 2 and "does not match this run's (--net-arch" in wrong.error_line()
     assert not (tmp_path / "third").exists()  # validated before anything is written: a retry is not blocked
 
 

@@ -9,8 +9,12 @@ import pytest
 from conftest import ENV, TINY_SAC, run_tdrp
 from gymnasium import spaces
 from stable_baselines3 import SAC
+from torch import nn
 
+from tdrp_cli.envs import make_env
 from tdrp_cli.errors import ModelFileError
+from tdrp_cli.policies import LayerNormCriticPolicy
+from tdrp_cli.policy_file import load_policy
 from tdrp_cli.reward.model import RewardModel
 from tdrp_cli.rl.replay import ShapedReplayBuffer, load_buffer, save_buffer
 from tdrp_cli.rl.run_dir import RunDir
@@ -41,6 +45,34 @@ def test_sac_run_checkpoints_its_buffer_and_resumes(reward, tmp_path):
     assert np.load(files.replay(900), allow_pickle=False)["rewards"].shape[0] == 900  # the buffer carried over
     assert run_tdrp("evaluate", ENV, files.policy, "--episodes", "1").code == 0
     assert run_tdrp("curves", run, "-o", tmp_path / "c.png").code == 0
+
+
+def test_critic_layer_norm_trains_resumes_and_loads_without_unpickling(reward, tmp_path):
+    """--critic-layer-norm: LayerNorm in both Q networks and their targets, none in the actor;
+    recorded, kept on --resume, and its zip read back as tdrp's own policy class."""
+    run = tmp_path / "run"
+    args = ["train", ENV, "-o", run, "--reward-model", reward, "--checkpoint-every", "300", *TINY_SAC]
+    assert run_tdrp(*args, "--critic-layer-norm", "--timesteps", "300").code == 0
+    files = RunDir(run, "sac")
+    assert json.loads(files.config.read_text())["learner"]["critic_layer_norm"] is True
+    env = make_env(ENV)
+    model = load_policy(files.policy, env)
+    assert isinstance(model.policy, LayerNormCriticPolicy)
+    for critic in (model.policy.critic, model.policy.critic_target):
+        norms = [m for m in critic.modules() if isinstance(m, nn.LayerNorm)]
+        assert len(norms) == 4  # one per hidden layer (--net-arch 32,32) in each of the twin Qs
+    assert not any(isinstance(m, nn.LayerNorm) for m in model.policy.actor.modules())
+    resumed = run_tdrp(*args, "--timesteps", "600", "--resume")
+    assert resumed.code == 0, resumed.stderr
+    assert isinstance(load_policy(files.policy, env).policy, LayerNormCriticPolicy)
+    # a plain critic's weights do not fit this one: refused in one line, nothing written
+    plain = tmp_path / "plain"
+    assert run_tdrp("train", ENV, "-o", plain, *TINY_SAC, "--timesteps", "100").code == 0
+    assert "critic_layer_norm" not in json.loads(RunDir(plain, "sac").config.read_text())["learner"]
+    into = tmp_path / "into"
+    wrong = run_tdrp("train", ENV, "-o", into, *TINY_SAC, "--critic-layer-norm", "--init-policy",
+                     RunDir(plain, "sac").policy, "--timesteps", "100")
+    assert wrong.code == 2 and "--critic-layer-norm" in wrong.error_line() and not into.exists()
 
 
 def test_options_of_the_other_learner_are_refused(tmp_path):

@@ -187,6 +187,13 @@ class SACPreset(LearnerPreset):
     gradient_steps: int = setting(1, "--gradient-steps", "Gradient steps per update.")
     sac_ent_coef: str = setting("auto", "--sac-ent-coef", "Entropy weight: auto (learned), auto_0.1, or a number.")
     net_arch: tuple[int, ...] = setting((256, 256), "--net-arch", "Policy and value MLP sizes, e.g. 256,128,64.")
+    critic_layer_norm: bool = setting(
+        False,
+        "--critic-layer-norm",
+        "LayerNorm after every hidden layer of the Q networks (RLPD): bounds Q on actions the policy "
+        "never takes, such as those of --demos.",
+        added_later=True,
+    )
 
     def rules(self) -> list[tuple[bool, str]]:
         return [
@@ -214,6 +221,13 @@ class SACPreset(LearnerPreset):
             "ent_coef": entropy,
             "policy_kwargs": {"net_arch": list(self.net_arch)},
         }
+
+    @property
+    def policy(self):
+        """SB3's policy class (or its name) for these settings."""
+        from tdrp_cli.policies import LayerNormCriticPolicy
+
+        return LayerNormCriticPolicy if self.critic_layer_norm else "MlpPolicy"
 
     @property
     def rollout_steps(self) -> int:

@@ -210,7 +210,7 @@ def _new(config: TrainConfig, env):
     from tdrp_cli.rl.replay import ShapedReplayBuffer
 
     return SAC(
-        "MlpPolicy",
+        config.learner.policy,
         env,
         seed=config.seed,
         device="cpu",
@@ -235,7 +235,8 @@ def _model(config: TrainConfig, run: RunDir, env, demos=None):
             model.policy.load_state_dict(previous.policy.state_dict())
         except RuntimeError as exc:
             raise PolicyError(
-                f"{config.init_policy}: its network does not match --net-arch ({str(exc).splitlines()[0][:120]})"
+                f"{config.init_policy}: its network does not match this run's (--net-arch; SAC: "
+                f"--critic-layer-norm) ({str(exc).splitlines()[0][:120]})"
             ) from None
     return model
 
