@@ -374,8 +374,16 @@ MADE_AFTER_DOOR = (
     "sac-model-object-support-absorbing-demos",
     "sac-sparse-demos",
 )
-# each task's arms: Door every arm but those, the others as ARMS_AFTER_DOOR says
-TASK_ARMS = {"Door": tuple(a.key for a in ARMS if a.key not in MADE_AFTER_DOOR), **ARMS_AFTER_DOOR}
+# made after Door and run on Door too: with the demos in half of every batch the recipe took Lift
+# to 96% where every reward model alone stayed at 1 to 3%, and Door's recipe alone missed its
+# target on one seed of three (43% at 300k); the sparse reward with the same demos is the control
+BACK_TO_DOOR = ("sac-model-object-support-demos", "sac-sparse-demos")
+# each task's arms: Door every arm but those made after it (bar BACK_TO_DOOR), the others as
+# ARMS_AFTER_DOOR says
+TASK_ARMS = {
+    "Door": tuple(a.key for a in ARMS if a.key not in MADE_AFTER_DOOR or a.key in BACK_TO_DOOR),
+    **ARMS_AFTER_DOOR,
+}
 
 
 @dataclass(frozen=True)

@@ -148,7 +148,16 @@ def test_success_at_a_mark_some_seeds_have_not_reached_has_no_mean():
 
 
 def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it():
-    from bench.bench_robosuite import ARMS, ARMS_AFTER_DOOR, MADE_AFTER_DOOR, RECIPE, TASK_ARMS, TASKS, Scale
+    from bench.bench_robosuite import (
+        ARMS,
+        ARMS_AFTER_DOOR,
+        BACK_TO_DOOR,
+        MADE_AFTER_DOOR,
+        RECIPE,
+        TASK_ARMS,
+        TASKS,
+        Scale,
+    )
 
     known = {a.key: a for a in ARMS}
     assert set(ARMS_AFTER_DOOR) == set(TASKS) - {"Door"} and set(TASK_ARMS) == set(TASKS)
@@ -156,8 +165,11 @@ def test_the_tasks_after_door_run_arms_that_exist_with_the_recipe_that_opened_it
         assert set(keys) <= set(known), task  # a misspelt key would drop its arm without a word
         ran = {a.key for a in ARMS if Scale().seeds_of(task, a)}
         assert ran == set(keys) and RECIPE in ran, task
-    # Door runs every arm but those made for the tasks after it, each of which one of them runs
-    assert {a.key for a in ARMS if Scale().seeds_of("Door", a)} == set(known) - set(MADE_AFTER_DOOR)
+    # Door runs every arm but those made for the tasks after it (bar those brought back to it),
+    # each of which one of them runs
+    door = set(known) - set(MADE_AFTER_DOOR) | set(BACK_TO_DOOR)
+    assert {a.key for a in ARMS if Scale().seeds_of("Door", a)} == door
+    assert set(BACK_TO_DOOR) <= set(MADE_AFTER_DOOR)
     assert all(any(key in keys for keys in ARMS_AFTER_DOOR.values()) for key in MADE_AFTER_DOOR)
 
 
