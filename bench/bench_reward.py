@@ -10,7 +10,11 @@ points lie: on i.i.d. Gaussian points in 14 dimensions it cost 4 times what it c
 the queries states near them. Then the guard's own search for the nearest logged state
 (support.NearestLogged, brute force in one BLAS product) beside scikit-learn's k-d tree, on the
 same points and queries (the guard searched with the tree before, up to 15 columns).
-Interleaved rounds, best of each, this process's CPU time. Runs in `make bench`.
+Last, what SAC's shaping of a sampled batch costs (a batch of 256 from a replay buffer of
+BUFFER_ROWS transitions, shaped by the model at sampling time): every distance computed afresh for
+each sample, beside the distance cache (rl/replay.py) in its steady state: every row drawn
+before, and one row new since the last sample (an env step adds one). Interleaved rounds, best
+of each, this process's CPU time. Runs in `make bench`.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ clock = time.process_time
 # (name, obs dim, columns the encoder reads)
 SHAPES = (("maze", 8, 8), ("Door, whole observation", 64, 64), ("Door, object state", 64, 14))
 BATCHES = (8, 512)
+BUFFER_ROWS = 100_000
+SAC_BATCH = 256
 
 
 def models(obs_dim: int, read: int, states: int) -> tuple[RewardModel, RewardModel]:
@@ -102,6 +108,52 @@ def main() -> None:
             f"{name:28s}{batch:6d}{best['guard'] * 1e6:10.0f}us{best['tree'] * 1e6:10.0f}us"
             f"{best['tree'] / best['guard']:7.1f}x"
         )
+
+    print(f"\nSAC's sampled batch of {SAC_BATCH} shaped, per sample: every distance afresh and the cache (CPU time)")
+    print(f"{'observation':28s}{'model':>10s}{'afresh':>12s}{'cached':>12s}{'ratio':>8s}")
+    for name, obs_dim, read in SHAPES:
+        for kind, model in zip(("plain", "guarded"), models(obs_dim, read, args.states), strict=True):
+            best = sampled_batch_times(model, obs_dim, args.rounds)
+            print(
+                f"{name:28s}{kind:>10s}{best['afresh'] * 1e6:10.0f}us{best['cached'] * 1e6:10.0f}us"
+                f"{best['afresh'] / best['cached']:7.1f}x"
+            )
+
+
+def sampled_batch_times(model: RewardModel, obs_dim: int, rounds: int, samples: int = 40) -> dict[str, float]:
+    """Best time per `sample` over interleaved rounds, with the cache forgotten before each sample
+    (afresh) and with one row forgotten before each (cached: a new transition per env step)."""
+    from gymnasium import spaces
+
+    from tdrp_cli.rl.replay import ShapedReplayBuffer
+
+    space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    buffer = ShapedReplayBuffer(BUFFER_ROWS, space, spaces.Box(-1, 1, (7,), np.float32), device="cpu")
+    states = walks(BUFFER_ROWS + 1, obs_dim, seed=1)
+    buffer.observations[:, 0], buffer.next_observations[:, 0] = states[:-1], states[1:]
+    buffer.full, buffer.reward_source = True, lambda: model
+    np.random.seed(0)
+    rows = iter(range(10**9))
+
+    def afresh() -> None:
+        buffer.distance_cache.forget()
+        buffer.sample(SAC_BATCH)
+
+    def cached() -> None:
+        row = next(rows) % BUFFER_ROWS
+        buffer.distance_cache.forget(slice(row, row + 1))
+        buffer.sample(SAC_BATCH)
+
+    best = {"afresh": np.inf, "cached": np.inf}
+    for _ in range(rounds):
+        for kind, call in (("afresh", afresh), ("cached", cached)):
+            if kind == "cached":  # steady state: every stored row drawn before (each is, batch * ln(T/t) times by T)
+                buffer.distance_cache.distances(model, np.arange(BUFFER_ROWS), states[:-1], states[1:])
+            started = clock()
+            for _ in range(samples):
+                call()
+            best[kind] = min(best[kind], (clock() - started) / samples)
+    return best
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""bench_reward, run small: every shape and batch measured, each ratio printed."""
+"""bench_reward, run small: every shape, batch and model measured, each ratio printed."""
 
 from __future__ import annotations
 
@@ -17,5 +17,7 @@ def test_every_shape_and_batch_is_measured_beside_the_unguarded():
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = [line.split() for line in proc.stdout.splitlines() if line.rstrip().endswith("x")]
-    assert len(rows) == 12, proc.stdout  # three observation shapes, two batches; the distance, then the search
+    # three observation shapes: two batches each for the distance, then the search; two models each
+    # for SAC's sampled batch
+    assert len(rows) == 18, proc.stdout
     assert all(float(row[-1].rstrip("x")) > 0 for row in rows)

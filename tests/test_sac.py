@@ -113,6 +113,38 @@ def test_sampled_batches_are_shaped_by_the_current_model(reward):
     assert np.allclose(again, raw.rewards.numpy()[:, 0] - model.lam * model.distance(raw.next_observations.numpy()))
 
 
+def test_each_stored_distance_is_computed_once_per_model_and_row(reward):
+    """The cache gives the distances a fresh pass gives; a row overwritten by `add`, or another
+    model, is computed again; every other sample reads what is known."""
+    from dataclasses import replace
+
+    model = RewardModel.load(reward)
+    calls = []
+    counted = replace(model)
+    counted.distance = lambda obs: calls.append(len(obs)) or model.distance(obs)
+    buffer = _filled_buffer(np.random.default_rng(0), size=16)  # 9 rows filled
+    buffer.reward_source = lambda: counted
+    np.random.seed(2)
+    first = buffer.sample(64)  # draws every filled row
+    assert calls == [2 * 9]  # d(s) and d(s') of each distinct row, once, in one pass
+    expected = first.rewards.numpy()[:, 0]
+    direct = buffer._rows(np.arange(9))
+    assert np.allclose(model.distance(direct["next_observations"]), buffer.distance_cache.values[:9, 1])
+    np.random.seed(2)
+    assert np.array_equal(buffer.sample(64).rewards.numpy()[:, 0], expected) and calls == [18]
+    obs = np.full((1, 10), 3.0, np.float32)
+    buffer.pos = 4  # the next add overwrites row 4
+    buffer.add(obs, obs, np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+    buffer.sample(64)
+    assert calls == [18, 2]  # only the new row
+    assert np.allclose(buffer.distance_cache.values[4], model.distance(np.vstack([obs, obs])))
+    swapped = replace(model)  # an online update makes a new model: every row is stale
+    buffer.reward_source = lambda: swapped
+    np.random.seed(2)
+    buffer.sample(64)
+    assert not buffer.distance_cache.known[9:].any() and buffer.distance_cache.model is swapped
+
+
 def test_a_sampled_failure_is_charged_under_the_absorbing_form(reward):
     """The buffer keeps each transition's success, so a sampled end by the env without one pays
     lambda * d(s') / (1 - gamma), and an end at a success or by the time limit the paper's term."""
