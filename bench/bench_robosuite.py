@@ -37,10 +37,11 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-24 the
-35 runs in the run record had taken about 41 run-hours (7.4M env steps, summed over the record;
-two or three runs at a time): Door's, Lift's (PPO's two arms and the two with demos in SAC's
-batches among them), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's
-recipe, and Wipe's recipe, potential, absorbing and sparse arms.
+37 runs in the run record had taken about 45 run-hours (7.9M env steps, summed over the record;
+two or three runs at a time): Door's (the recipe with its demos to 107k among them), Lift's
+(PPO's two arms and the three with demos in SAC's batches among them, the recipe's seed 1 to
+165k), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's recipe, and Wipe's
+recipe, potential, absorbing and sparse arms.
 """
 
 from __future__ import annotations
