@@ -38,9 +38,9 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-24 the
 37 runs in the run record had taken about 45 run-hours (7.9M env steps, summed over the record;
-two or three runs at a time): Door's (the recipe with its demos to 107k among them), Lift's
+two or three runs at a time): Door's (the recipe with its demos to 151k among them), Lift's
 (PPO's two arms and the three with demos in SAC's batches among them, the recipe's seed 1 to
-165k), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's recipe, and Wipe's
+209k), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's recipe, and Wipe's
 recipe, potential, absorbing and sparse arms.
 """
 
