@@ -102,8 +102,8 @@ def _replacement(key: str, entry: dict[str, Any], env, path: Path) -> Any:
     if key == "action_space":
         return _check_space(entry, env.action_space, key, path)
     init = str(entry.get("__init__", ""))
-    if key == "policy_class" and _own_policy(entry) is not None:
-        return _own_policy(entry)
+    if key == "policy_class" and (own := _own_policy(entry)) is not None:
+        return own
     if key == "policy_class" and "ActorCriticPolicy." in init:
         return ActorCriticPolicy
     if key == "policy_class" and "SACPolicy." in init:

@@ -84,12 +84,17 @@ class ShapedReplayBuffer(ReplayBuffer):
         self.successes = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self.demos: DemoTransitions | None = None
         self.demo_ratio = 0.0
-        self.distance_cache = DistanceCache(self.buffer_size * self.n_envs)
+        self.distance_cache = DistanceCache(self._first_demo_key)
 
     def mix_demos(self, demos: DemoTransitions | None, ratio: float) -> None:
         """Draw `ratio` of every batch from `demos` (None: every transition is the policy's)."""
         self.demos, self.demo_ratio = demos, ratio
-        self.distance_cache.resize(self.buffer_size * self.n_envs + (len(demos) if demos is not None else 0))
+        self.distance_cache.resize(self._first_demo_key + (len(demos) if demos is not None else 0))
+
+    @property
+    def _first_demo_key(self) -> int:
+        """The demos' rows follow the buffer's in the distance cache."""
+        return self.buffer_size * self.n_envs
 
     def sample(self, batch_size: int, env=None) -> ReplayBufferSamples:
         if self.demos is None:
@@ -97,7 +102,7 @@ class ShapedReplayBuffer(ReplayBuffer):
         from_demos = demo_split(batch_size, self.demo_ratio)
         own = self._rows(np.random.randint(0, self.used(), size=batch_size - from_demos))
         index = np.random.randint(0, len(self.demos), size=from_demos)
-        theirs = {**self.demos.rows(index, _ARRAYS), "keys": self.buffer_size * self.n_envs + index}
+        theirs = {**self.demos.rows(index, _ARRAYS), "keys": self._first_demo_key + index}
         return self._shaped({name: np.concatenate([own[name], theirs[name]]) for name in own}, env)
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
