@@ -20,6 +20,7 @@ of each, this process's CPU time. Runs in `make bench`.
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
@@ -133,7 +134,7 @@ def sampled_batch_times(model: RewardModel, obs_dim: int, rounds: int, samples: 
     buffer.observations[:, 0], buffer.next_observations[:, 0] = states[:-1], states[1:]
     buffer.full, buffer.reward_source = True, lambda: model
     np.random.seed(0)
-    rows = iter(range(10**9))
+    rows = itertools.count()
 
     def afresh() -> None:
         buffer.distance_cache.forget()

@@ -139,10 +139,12 @@ def test_each_stored_distance_is_computed_once_per_model_and_row(reward):
     assert calls == [18, 2]  # only the new row
     assert np.allclose(buffer.distance_cache.values[4], model.distance(np.vstack([obs, obs])))
     swapped = replace(model)  # an online update makes a new model: every row is stale
+    swapped.distance = counted.distance
     buffer.reward_source = lambda: swapped
     np.random.seed(2)
-    buffer.sample(64)
-    assert not buffer.distance_cache.known[9:].any() and buffer.distance_cache.model is swapped
+    buffer.sample(64)  # draws rows 0-4 alone: the add left `pos` at 5
+    assert calls == [18, 2, 2 * 5] and buffer.distance_cache.model is swapped
+    assert buffer.distance_cache.known[:5].all() and not buffer.distance_cache.known[5:].any()
 
 
 def test_a_sampled_failure_is_charged_under_the_absorbing_form(reward):
