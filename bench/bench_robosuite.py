@@ -37,11 +37,11 @@ would take about 20. The seed loop is outermost (seed 0 of every arm, then seed
 1, ...), and the runs are started Door's SAC arms first (`--arms sac-model,sac-dense,sac-sparse`),
 then PPO's (about 35 minutes each, at 150 env steps/s); a second and third seed only for an arm
 whose first seed gets anywhere, and Lift and the three smaller tasks after that. By 2026-12-24 the
-39 runs in the run record had taken about 60 run-hours (8.6M env steps at each run's own env
+41 runs in the run record had taken about 65 run-hours (9.35M env steps at each run's own env
 steps/s, summed over the record, and about 4 more for five early runs that recorded no speed;
 two or three runs at a time; an earlier count of 45 took a resumed run's last stretch for its
-whole): Door's (the recipe with its demos at 3 seeds, seeds 1 and 2 to 207k and 148k, among
-them), Lift's (PPO's two arms and the three with demos in SAC's batches among them),
+whole): Door's (the recipe with its demos at 3 seeds, the paper's loss, and robosuite's dense
+reward to the horizon to 202k, among them), Lift's (PPO's two arms and the three with demos in SAC's batches among them),
 TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's recipe, and Wipe's recipe,
 potential, absorbing and sparse arms.
 """
