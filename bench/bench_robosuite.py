@@ -41,9 +41,9 @@ whose first seed gets anywhere, and Lift and the three smaller tasks after that.
 steps/s, summed over the record, and about 4 more for five early runs that recorded no speed;
 two or three runs at a time; an earlier count of 45 took a resumed run's last stretch for its
 whole): Door's (the recipe with its demos at 3 seeds, the paper's loss, and robosuite's dense
-reward to the horizon to 202k, among them), Lift's (PPO's two arms and the three with demos in SAC's batches among them),
-TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's recipe, and Wipe's recipe,
-potential, absorbing and sparse arms.
+reward to the horizon to 202k, among them), Lift's (PPO's two arms and the three with demos in
+SAC's batches among them), TwoArmPegInHole's recipe and sparse arm (to 49k), NutAssemblySquare's
+recipe, and Wipe's recipe, potential, absorbing and sparse arms.
 """
 
 from __future__ import annotations
